@@ -1,0 +1,15 @@
+"""Soil parameter identification from single-wheel test logs."""
+
+from ._log import LogError as LogError
+from ._log import LogMeta as LogMeta
+from ._log import ResidualScales as ResidualScales
+from ._log import WheelLog as WheelLog
+from ._log import builtin_log as builtin_log
+from ._log import builtin_log_names as builtin_log_names
+from ._log import concat_logs as concat_logs
+from ._log import load_log as load_log
+from ._log import pad_log as pad_log
+from ._log import pad_logs as pad_logs
+from ._log import residual_scales as residual_scales
+from ._log import save_log as save_log
+from ._log import select as select

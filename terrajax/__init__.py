@@ -1,0 +1,23 @@
+"""terrajax: differentiable terramechanics for planetary-rover slope traversability.
+
+The single-wheel model of Ishigami et al. (2006) as JAX kernels: stresses and
+forces at a sinkage, the load-to-sinkage solve (implicitly differentiated),
+batched grid sweeps, rover statics and slope limits.
+"""
+
+from . import soils as soils
+from ._contact import DEFAULT_NODES as DEFAULT_NODES
+from ._contact import WheelForces as WheelForces
+from ._contact import contact_angles as contact_angles
+from ._contact import forces_at_sinkage as forces_at_sinkage
+from ._params import Soil as Soil
+from ._params import Wheel as Wheel
+from ._results import RESULTS as RESULTS
+from ._sinkage import solve_sinkage as solve_sinkage
+from ._sinkage import wheel_forces as wheel_forces
+from ._sweep import Sweep as Sweep
+from ._sweep import sweep as sweep
+from ._io import load_soil as load_soil
+from ._io import save_soil as save_soil
+
+__version__ = "0.1.0"

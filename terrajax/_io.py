@@ -1,0 +1,105 @@
+"""TOML files for soils and wheels, readable by every command.
+
+A soil file is either a preset name with optional overrides or a full set of
+fields, under a `[soil]` table (or at top level)::
+
+    [soil]
+    preset = "ishigami2006-regolith"   # optional
+    c = 800.0          # Pa
+    phi_deg = 37.2     # any field may be given in degrees with a _deg suffix
+
+Angles are radians unless the key ends in `_deg` (SPEC: degrees only in
+names that say so). Unknown keys are an error, never silently ignored.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from . import soils
+from ._params import SOIL_FIELDS, Soil, Wheel
+
+__all__ = ["load_soil", "soil_to_toml", "save_soil", "load_wheel", "read_toml"]
+
+
+def read_toml(path) -> dict[str, Any]:
+    """Parse a TOML file, with the path in any error message."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path}: invalid TOML: {err}") from None
+
+
+def _fields_with_degrees(table: dict[str, Any], allowed, where: str) -> dict[str, float]:
+    out = {}
+    for key, value in table.items():
+        name, scale = (key[:-4], math.pi / 180.0) if key.endswith("_deg") else (key, 1.0)
+        if name not in allowed:
+            raise ValueError(f"{where}: unknown key {key!r}; allowed: {', '.join(allowed)} "
+                             "(angles also as <name>_deg)")
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise ValueError(f"{where}: {key} must be a number, got {value!r}")
+        out[name] = float(value) * scale
+    return out
+
+
+def soil_from_mapping(table: dict[str, Any], where: str = "soil") -> Soil:
+    """A `Soil` from a mapping of fields (plus an optional `preset` name)."""
+    table = dict(table)
+    table.pop("name", None)
+    table.pop("source", None)
+    preset = table.pop("preset", None)
+    fields = _fields_with_degrees(table, SOIL_FIELDS, where)
+    if preset is not None:
+        return soils.get(str(preset)).replace(**fields)
+    missing = [f for f in SOIL_FIELDS if f not in fields]
+    if missing:
+        raise ValueError(f"{where}: missing soil fields {', '.join(missing)} "
+                         "(or give preset = \"<name>\")")
+    return Soil(**fields)
+
+
+def load_soil(spec: str | Path) -> Soil:
+    """A soil from a preset name or a TOML file path (see module docstring)."""
+    text = str(spec)
+    if text in soils.names():
+        return soils.get(text)
+    path = Path(text)
+    if not path.exists():
+        raise ValueError(f"soil {text!r} is neither a preset ({', '.join(soils.names())}) "
+                         "nor an existing TOML file")
+    data = read_toml(path)
+    return soil_from_mapping(data.get("soil", data), where=str(path))
+
+
+def soil_to_toml(soil: Soil, *, comment: str = "") -> str:
+    """TOML text of a soil, readable by `load_soil` (phi in rad, with degrees as a comment)."""
+    lines = [f"# {line}" for line in comment.splitlines()] + ["[soil]"]
+    units = dict(c="Pa", phi="rad", kc="N/m^(n+1)", kphi="N/m^(n+2)", n="-", kx0="m",
+                 kx1="m/rad", ky0="m", ky1="m/rad", rho="kg/m^3", a0="-", a1="-", lam="-")
+    for name, value in soil.as_dict().items():
+        extra = f", {math.degrees(float(value)):.4f} deg" if name == "phi" else ""
+        lines.append(f"{name} = {float(value)!r}  # {units[name]}{extra}")
+    return "\n".join(lines) + "\n"
+
+
+def save_soil(path, soil: Soil, *, comment: str = "") -> None:
+    """Write `soil_to_toml(soil)` to `path`."""
+    Path(path).write_text(soil_to_toml(soil, comment=comment))
+
+
+def load_wheel(path) -> Wheel:
+    """A wheel from TOML with `radius_m`, `width_m` (top level or `[wheel]`)."""
+    data = read_toml(path)
+    table = data.get("wheel", data)
+    try:
+        return Wheel(radius=float(table["radius_m"]), width=float(table["width_m"]))
+    except KeyError as err:
+        raise ValueError(f"{path}: missing key {err.args[0]!r} (need radius_m, width_m)") from None

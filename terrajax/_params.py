@@ -1,0 +1,189 @@
+"""Soil and wheel parameters as frozen, validated pytrees.
+
+Every field is a leaf, so a `Soil` or `Wheel` can be differentiated, vmapped
+and jitted like any array. Validation runs in the constructor on concrete
+values; when a field is a tracer (inside `jit`, `grad`, `vmap`) it cannot be
+inspected and is passed through unchecked: the kernels then flag it through
+their `status` output (see `terrajax.RESULTS`). Unflattening a pytree (what
+JAX does internally) bypasses validation, as it must, since JAX unflattens
+with placeholder leaves.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import numpy as np
+
+__all__ = ["Soil", "Wheel", "is_concrete", "check_finite_array"]
+
+
+def is_concrete(x: Any) -> bool:
+    """True when `x` holds values that can be inspected now (not a tracer)."""
+    leaves = jax.tree_util.tree_leaves(x)
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in leaves)
+
+
+def check_finite_array(name: str, value: Any) -> np.ndarray | None:
+    """Returns `value` as a float64 NumPy array, or None when it is traced.
+
+    Raises:
+        ValueError: naming `name` and the offending value when it is not finite.
+    """
+    if not is_concrete(value):
+        return None
+    arr = np.asarray(value, dtype=np.float64)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        first = arr[bad].flat[0] if arr.ndim else arr
+        raise ValueError(f"{name} must be finite, got {first!r}")
+    return arr
+
+
+def _pytree_dataclass(cls):
+    """Frozen dataclass registered as a pytree whose fields are all leaves."""
+    cls = dataclasses.dataclass(frozen=True, eq=False)(cls)
+    names = tuple(f.name for f in dataclasses.fields(cls))
+
+    def flatten_with_keys(obj):
+        return [(jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in names], None
+
+    def flatten(obj):
+        return [getattr(obj, n) for n in names], None
+
+    def unflatten(_, leaves):
+        obj = object.__new__(cls)
+        for n, v in zip(names, leaves):
+            object.__setattr__(obj, n, v)
+        return obj
+
+    jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+    return cls
+
+
+def _require(name: str, value: Any, ok, rule: str) -> None:
+    arr = check_finite_array(name, value)
+    if arr is None:
+        return
+    bad = ~ok(arr)
+    if np.any(bad):
+        first = arr[bad].flat[0] if arr.ndim else float(arr)
+        raise ValueError(f"{name} must be {rule}, got {first!r}")
+
+
+@_pytree_dataclass
+class Soil:
+    """Terramechanics soil parameters (SPEC §1). All SI; angles in radians.
+
+    Attributes:
+        c: Cohesion, Pa (>= 0).
+        phi: Internal friction angle, rad, in (0, pi/2).
+        kc: Cohesive modulus of deformation, N/m^(n+1). May be negative as in
+            some published sets, as long as kc/b + kphi > 0 for the wheel used.
+        kphi: Frictional modulus of deformation, N/m^(n+2).
+        n: Sinkage exponent (> 0).
+        kx0, kx1: Longitudinal shear modulus k_x = kx0 + kx1*|beta|; m, m/rad.
+        ky0, ky1: Lateral shear modulus k_y = ky0 + ky1*|beta|; m, m/rad.
+        rho: Bulk density, kg/m^3 (>= 0; enters the bulldozing term only).
+        a0, a1: theta_m = (a0 + a1*s)*theta_f; need 0 < a0 - |a1| and
+            a0 + |a1| < 1 so that theta_r < theta_m < theta_f for all s.
+        lam: Exit-sinkage ratio in [0, 1], theta_r = -acos(1 - lam*h/r).
+
+    References:
+        Ishigami, Miwa, Nagatani, Yoshida (2006), Table 1, and SPEC.md §1.
+    """
+
+    c: Any
+    phi: Any
+    kc: Any
+    kphi: Any
+    n: Any
+    kx0: Any
+    kx1: Any
+    ky0: Any
+    ky1: Any
+    rho: Any
+    a0: Any
+    a1: Any
+    lam: Any
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            check_finite_array(f"Soil.{f.name}", getattr(self, f.name))
+        _require("Soil.c", self.c, lambda v: v >= 0, ">= 0 Pa")
+        _require("Soil.phi", self.phi, lambda v: (v > 0) & (v < math.pi / 2),
+                 "in (0, pi/2) rad")
+        _require("Soil.n", self.n, lambda v: v > 0, "> 0")
+        _require("Soil.kx0", self.kx0, lambda v: v > 0, "> 0 m")
+        _require("Soil.ky0", self.ky0, lambda v: v > 0, "> 0 m")
+        _require("Soil.kx1", self.kx1, lambda v: v >= 0, ">= 0 m/rad")
+        _require("Soil.ky1", self.ky1, lambda v: v >= 0, ">= 0 m/rad")
+        _require("Soil.rho", self.rho, lambda v: v >= 0, ">= 0 kg/m^3")
+        _require("Soil.lam", self.lam, lambda v: (v >= 0) & (v <= 1), "in [0, 1]")
+        if is_concrete((self.a0, self.a1)):
+            a0 = np.asarray(self.a0, float)
+            a1 = np.abs(np.asarray(self.a1, float))
+            if np.any(a0 - a1 <= 0) or np.any(a0 + a1 >= 1):
+                raise ValueError(
+                    "Soil.a0, Soil.a1 must satisfy 0 < a0 - |a1| and a0 + |a1| < 1 "
+                    f"(theta_m inside the contact patch for every slip), got "
+                    f"a0={self.a0!r}, a1={self.a1!r}")
+        if is_concrete((self.kc, self.kphi)):
+            kc = np.asarray(self.kc, float)
+            kphi = np.asarray(self.kphi, float)
+            # kc/b + kphi > 0 for some positive width b needs kphi > 0 or kc > 0.
+            if np.any((kc <= 0) & (kphi <= 0)):
+                raise ValueError(
+                    f"Soil.kc={self.kc!r} and Soil.kphi={self.kphi!r} give a "
+                    "non-positive pressure-sinkage modulus kc/b + kphi for every width")
+
+    def replace(self, **changes) -> "Soil":
+        """Returns a copy with the given fields replaced (validated)."""
+        return dataclasses.replace(self, **changes)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Field name -> value."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def __repr__(self) -> str:
+        parts = ", ".join(f"{k}={_short(v)}" for k, v in self.as_dict().items())
+        return f"Soil({parts})"
+
+
+@_pytree_dataclass
+class Wheel:
+    """Rigid wheel geometry.
+
+    Attributes:
+        radius: Wheel radius r, m (> 0).
+        width: Wheel width b, m (> 0).
+    """
+
+    radius: Any
+    width: Any
+
+    def __post_init__(self):
+        _require("Wheel.radius", self.radius, lambda v: v > 0, "> 0 m")
+        _require("Wheel.width", self.width, lambda v: v > 0, "> 0 m")
+
+    def replace(self, **changes) -> "Wheel":
+        """Returns a copy with the given fields replaced (validated)."""
+        return dataclasses.replace(self, **changes)
+
+    def __repr__(self) -> str:
+        return f"Wheel(radius={_short(self.radius)}, width={_short(self.width)})"
+
+
+def _short(v: Any) -> str:
+    if isinstance(v, (int, float)):
+        return repr(v)
+    shape = getattr(v, "shape", None)
+    if shape == () and is_concrete(v):
+        return repr(float(v))
+    return f"{type(v).__name__}{tuple(shape) if shape is not None else ''}"
+
+
+SOIL_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Soil))

@@ -1,0 +1,129 @@
+"""Grid sweeps of the single-wheel model: load x slip x slip angle (x slope).
+
+A sweep is one compiled call. The grid is never materialised: each chunk of
+flat indices is unravelled into coordinates inside the kernel, so the memory
+beyond the output is one chunk's working set, whatever the grid size. With
+several devices the flat index range is sharded over them (see `devices`).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._contact import DEFAULT_NODES, _check_domain, validate_state
+from ._params import Soil, Wheel
+from ._sinkage import _wheel_forces
+
+__all__ = ["Sweep", "sweep"]
+
+OUTPUTS = ("drawbar_pull", "side_force", "torque", "sinkage", "status")
+
+
+class Sweep(NamedTuple):
+    """Labelled result of `sweep`.
+
+    Attributes:
+        dims: Axis names, in order, e.g. ("load", "slip", "slip_angle").
+        coords: Coordinate arrays, one per dim (N, -, rad, rad).
+        drawbar_pull, side_force, torque, sinkage: arrays of shape
+            `tuple(len(coords[d]) for d in dims)` (N, N, N*m, m).
+        status: int32 `RESULTS` code per grid point.
+    """
+
+    dims: tuple[str, ...]
+    coords: dict[str, np.ndarray]
+    drawbar_pull: jax.Array
+    side_force: jax.Array
+    torque: jax.Array
+    sinkage: jax.Array
+    status: jax.Array
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(len(self.coords[d]) for d in self.dims)
+
+    def normal_load(self) -> np.ndarray:
+        """Normal load at every grid point, N (load * cos(slope) with a slope axis)."""
+        grids = np.meshgrid(*(self.coords[d] for d in self.dims), indexing="ij")
+        named = dict(zip(self.dims, grids))
+        return named["load"] * np.cos(named.get("slope", 0.0))
+
+
+def _sweep_flat(soil, wheel, gravity, axes, *, chunk, nodes, num_devices):
+    sizes = tuple(int(a.shape[0]) for a in axes)
+    total = int(np.prod(sizes))
+    padded = -(-total // (chunk * num_devices)) * chunk * num_devices
+
+    def point(index):
+        idx = jnp.unravel_index(jnp.minimum(index, total - 1), sizes)
+        vals = [a[i] for a, i in zip(axes, idx)]
+        load, slip, slip_angle = vals[0], vals[1], vals[2]
+        if len(vals) == 4:  # slope: only the normal component loads the wheel
+            load = load * jnp.cos(vals[3])
+        f = _wheel_forces(soil, wheel, load, slip, slip_angle, gravity, nodes)
+        return tuple(getattr(f, k) for k in OUTPUTS)
+
+    def run(indices):
+        return jax.lax.map(jax.vmap(point), indices.reshape(-1, chunk))
+
+    indices = jnp.arange(padded, dtype=jnp.int32)
+    if num_devices > 1:
+        mesh = jax.make_mesh((num_devices,), ("points",))
+        spec = jax.sharding.PartitionSpec("points")
+        run = jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec)
+    out = run(indices)
+    return tuple(o.reshape(-1)[:total].reshape(sizes) for o in out)
+
+
+_sweep_jit = jax.jit(_sweep_flat, static_argnames=("chunk", "nodes", "num_devices"))
+
+
+def sweep(soil: Soil, wheel: Wheel, *, load, slip, slip_angle, slope=None,
+          gravity=9.80665, chunk: int = 4096, nodes: int = DEFAULT_NODES,
+          devices: int | None = None) -> Sweep:
+    """Evaluate `wheel_forces` on the outer product of 1-D coordinate arrays.
+
+    Args:
+        soil: `Soil` (scalar fields).
+        wheel: `Wheel` (scalar fields).
+        load: 1-D array of wheel loads, N (> 0). With `slope`, this is the
+            weight on the wheel and the normal load is load*cos(slope).
+        slip: 1-D array of slip ratios in [-1, 1].
+        slip_angle: 1-D array of slip angles, rad.
+        slope: optional 1-D array of slope angles, rad, in [0, pi/2).
+        gravity: m/s^2.
+        chunk: grid points per vectorised chunk (memory beyond the output is
+            proportional to it, not to the grid).
+        nodes: Gauss-Legendre nodes per panel.
+        devices: number of local devices to shard the grid over (default:
+            all of them). Results are identical to the single-device run.
+
+    Returns:
+        `Sweep` with dims ("load", "slip", "slip_angle"[, "slope"]). Points
+        whose solve failed carry their `status` (nothing is raised here).
+    """
+    coords = {"load": load, "slip": slip, "slip_angle": slip_angle}
+    if slope is not None:
+        coords["slope"] = slope
+    coords = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in coords.items()}
+    for k, v in coords.items():
+        if v.ndim != 1 or v.size == 0:
+            raise ValueError(f"sweep coordinate {k!r} must be a non-empty 1-D array, "
+                             f"got shape {v.shape}")
+    _check_domain("load", coords["load"], lambda v: v > 0, "> 0 N")
+    if slope is not None:
+        _check_domain("slope", coords["slope"], lambda v: (v >= 0) & (v < np.pi / 2),
+                      "in [0, pi/2) rad")
+    validate_state(soil, wheel, coords["slip"], coords["slip_angle"], gravity)
+    num_devices = jax.local_device_count() if devices is None else int(devices)
+    dtype = jnp.result_type(float)
+    axes = tuple(jnp.asarray(v, dtype) for v in coords.values())
+    total = int(np.prod([a.shape[0] for a in axes]))
+    chunk = int(max(1, min(chunk, -(-total // num_devices))))
+    out = _sweep_jit(soil, wheel, gravity, axes, chunk=chunk, nodes=nodes,
+                     num_devices=num_devices)
+    return Sweep(tuple(coords), coords, *out)
