@@ -19,8 +19,11 @@ Quadrature of the NumPy version
 and at the zero crossings of j_x (kinks of tau_x: its second derivative
 jumps; braking only, at most two, found by vectorised bisection + Newton
 inside the monotone brackets delimited by -+acos(1/kappa)).  When a state
-has fewer than two crossings, the spare break points bisect the rear and the
-front panel so that all 4 panels carry useful nodes.  On each panel
+has fewer than two crossings, the spare break points go to the middle of the
+rear panel and to theta_f - 25 delta, delta = min(k_x/|j_x'(theta_f)|,
+k_y/|j_y'(theta_f)|) the width of the shear boundary layer at theta_f
+(capped at the middle of the front panel), so that all 4 panels carry
+useful nodes.  On each panel
 theta = a + (b - a) S(u) with the quintic smoothstep S(u) = 10u^3 - 15u^4 +
 6u^5 and ``nodes`` Gauss-Legendre points in u; this removes the endpoint
 power singularities (cos theta - cos theta_f)^n at theta_f and at theta_r
@@ -39,8 +42,25 @@ Accuracy (measured against tests/reference.py, quad epsrel=1e-13, on 240
 random states: six SPEC presets, slip in [-1, 1] incl. exactly -1 and 0,
 |beta| <= 60 deg incl. 0 and negative, r in [0.05, 0.5] m, b in
 [0.05, 0.3] m, loads 1 N .. 0.9 max_load; error = max over F_x, F_y, F_z, T/r
-of |numpy - reference| / load):
-see ``NODES_DEFAULT`` below for the chosen count and the measured errors.
+of |numpy - reference| / load, torque divided by r):
+
+=====  ==============  ==========  ============
+nodes  evals / state   max error   median error
+=====  ==============  ==========  ============
+16     64              2.2e-7      1.2e-12
+18     72              1.6e-8      2.1e-13
+20     80              2.1e-9      5.4e-14
+22     88              5.4e-11     2.1e-14
+=====  ==============  ==========  ============
+
+The default is ``nodes=22`` (88 integrand evaluations per state and force
+evaluation), max error 5.4e-11 of the load, sinkage error <= 2.6e-11 r; with
+``nodes=20`` the worst case is 2.1e-9.  The worst states are nearly locked
+wheels (s ~ -0.95 .. -0.999) with large |beta|, where the shear boundary
+layers of j_x and j_y at theta_f have two different thin widths and only
+one gets its own panel.  The sinkage solve takes 7 Illinois iterations
+(9 F_z evaluations) for the whole batch in the runs above.  Without the boundary-layer panel
+(midpoint instead) 24 nodes only reached 2.5e-9.
 """
 import math
 import warnings
@@ -55,12 +75,12 @@ __all__ = [
     "scipy_wheel_forces_pointwise",
 ]
 
-#: Gauss-Legendre nodes per panel (4 panels).  Measured max error / load
-#: on 240 random states (see module docstring):
-NODES_DEFAULT = 24
+#: Gauss-Legendre nodes per panel (4 panels); max error 5.4e-11 of the load
+#: on 240 random states against tests/reference.py (see module docstring).
+NODES_DEFAULT = 22
 
 _N_PANELS = 4
-_LAYER = 35.0  # boundary-layer panel width in units of delta
+_LAYER = 25.0  # boundary-layer panel width in units of delta
 
 
 # ---------------------------------------------------------------------------
@@ -191,18 +211,14 @@ def _panels(st):
     # Spare break points.  Rear: midpoint of the rear panel.  Front: the
     # start of the shear boundary layer at theta_f, whose width is
     # delta = min(k_x/|j_x'(theta_f)|, k_y/|j_y'(theta_f)|) (thin for nearly
-    # locked wheels, kappa >> 1); of the two layers thinner than half the
-    # front panel / _LAYER the wider one is used, else the midpoint.
+    # locked wheels, kappa >> 1): the panel [theta_f - _LAYER delta,
+    # theta_f], capped at half the front panel.
     with np.errstate(divide="ignore", invalid="ignore"):
         djx = np.abs(st.r * (1.0 - st.kappa * np.cos(tf)))
         djy = np.abs(st.r * st.kappa * st.tanb)
         dx = np.where(st.locked | (djx == 0.0), np.inf, st.kx / djx)
         dy = np.where(st.locked | (djy == 0.0), np.inf, st.ky / djy)
-    half = 0.5 * (tf - tm)
-    lx = np.where(_LAYER * dx < half, _LAYER * dx, 0.0)
-    ly = np.where(_LAYER * dy < half, _LAYER * dy, 0.0)
-    layer = np.maximum(lx, ly)  # the slower of the thin layers
-    layer = np.where(layer > 0.0, layer, half)
+    layer = np.minimum(0.5 * (tf - tm), _LAYER * np.minimum(dx, dy))
     z1 = np.where(np.isnan(zb), 0.5 * (tr + tm), zb)
     z2 = np.where(np.isnan(za), tf - layer, za)
     # if both exist keep them; if only one exists, it replaces one midpoint

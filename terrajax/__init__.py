@@ -21,3 +21,12 @@ from ._io import load_soil as load_soil
 from ._io import save_soil as save_soil
 
 __version__ = "0.1.0"
+
+from . import rovers as rovers
+from ._rover import EARTH as EARTH
+from ._rover import MARS as MARS
+from ._rover import MOON as MOON
+from ._rover import OperatingPoint as OperatingPoint
+from ._rover import Rover as Rover
+from ._rover import operating_point as operating_point
+from ._rover import wheel_loads as wheel_loads

@@ -13,9 +13,9 @@ Quadrature. The integrands over [theta_r, theta_f] are piecewise smooth:
 So the patch is cut into four panels at theta_m and at the j_x zero
 crossings (or at region midpoints where there is none), and each panel is
 integrated with Gauss-Legendre after the smoothing change of variables
-theta = a + (b - a) S(u), S the septic smoothstep, whose derivative vanishes
-to third order at both ends. That turns the endpoint singularity u^n into
-u^(4n+3), so the rule converges fast for every n > 0. The breakpoints are
+theta = a + (b - a) S(u), S the quintic smoothstep, whose derivative vanishes
+to second order at both ends. That turns the endpoint singularity u^n into
+u^(3n+2), so the rule converges fast for every n > 0. The breakpoints are
 found without gradient (`stop_gradient`): the integrand is continuous there,
 so the integral's derivative with respect to a breakpoint is exactly zero.
 
@@ -39,7 +39,9 @@ from ._results import RESULTS
 __all__ = ["WheelForces", "forces_at_sinkage", "contact_angles", "DEFAULT_NODES"]
 
 #: Gauss-Legendre nodes per panel (four panels per patch).
-DEFAULT_NODES = 12
+DEFAULT_NODES = 24
+#: Shear boundary-layer panel width, in e-folding widths of the shear factor.
+LAYER_WIDTHS = 25.0
 
 
 class WheelForces(NamedTuple):
@@ -79,9 +81,9 @@ def _smoothstep_rule(nodes: int) -> tuple[np.ndarray, np.ndarray]:
     u, w = np.polynomial.legendre.leggauss(nodes)
     u = 0.5 * (u + 1.0)
     w = 0.5 * w
-    # Septic smoothstep: S(u) = 35u^4 - 84u^5 + 70u^6 - 20u^7, S' = 140u^3(1-u)^3.
-    s = u**4 * (35.0 - 84.0 * u + 70.0 * u**2 - 20.0 * u**3)
-    ds = 140.0 * u**3 * (1.0 - u) ** 3
+    # Quintic smoothstep: S(u) = 10u^3 - 15u^4 + 6u^5, S' = 30u^2(1-u)^2.
+    s = u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
+    ds = 30.0 * u**2 * (1.0 - u) ** 2
     return s, w * ds
 
 
@@ -156,7 +158,7 @@ def _shear_factor(a, w, k, locked):
     return jnp.where(locked, jnp.sign(a), a * w / k * ratio)
 
 
-def _jx_crossings(theta_f, theta_r, theta_m, q, driving, steps: int = 10):
+def _jx_crossings(theta_f, theta_r, theta_m, q, driving, layer=None, steps: int = 10):
     """Two extra breakpoints: the zero crossings of j_x when braking.
 
     With g(theta) = q (theta_f - theta) - (sin theta_f - sin theta) (j_x up to
@@ -165,8 +167,12 @@ def _jx_crossings(theta_f, theta_r, theta_m, q, driving, steps: int = 10):
     [theta*, theta_f], and positive on the last; so there is at most one root
     in each of the first two, found here by safeguarded Newton. Where a root
     is absent, the midpoint of the rear (first) or front (second) region is
-    returned instead, which is harmless.
+    returned instead, which is harmless; `layer` (rad), when given, moves the
+    front one to theta_f - layer if that is closer to theta_f, so that a thin
+    shear boundary layer gets a panel of its own.
     """
+    theta_f, theta_r, theta_m, q, driving = jnp.broadcast_arrays(
+        theta_f, theta_r, theta_m, q, driving)
     sin_f = jnp.sin(theta_f)
 
     def g(t):
@@ -187,7 +193,7 @@ def _jx_crossings(theta_f, theta_r, theta_m, q, driving, steps: int = 10):
             hi = jnp.where(fx < 0, hi, x)
             dfx = sign * (jnp.cos(x) - q)
             newton = x - fx / jnp.where(dfx > 0, dfx, 1.0)
-            inside = (dfx > 0) & (newton > lo) & (newton < hi)
+            inside = (dfx > 0) & (newton >= lo) & (newton <= hi)
             return lo, hi, jnp.where(inside, newton, 0.5 * (lo + hi))
 
         return jax.lax.fori_loop(0, steps, body, (lo, hi, x))[2]
@@ -203,7 +209,11 @@ def _jx_crossings(theta_f, theta_r, theta_m, q, driving, steps: int = 10):
     has_b = braking & (theta_r < hi_b) & (g(theta_r) > 0) & (g(hi_b) < 0)
     root_b = bracketed_root(theta_r, hi_b)
     first = jnp.where(has_b, root_b, 0.5 * (theta_r + theta_m))
-    second = jnp.where(has_a, root_a, 0.5 * (theta_m + theta_f))
+    front_fill = 0.5 * (theta_m + theta_f)
+    if layer is not None:
+        # Shear boundary layer at theta_f (thin when braking hard): cut it off.
+        front_fill = jnp.maximum(front_fill, theta_f - layer)
+    second = jnp.where(has_a, root_a, front_fill)
     return jax.lax.stop_gradient(first), jax.lax.stop_gradient(second)
 
 
@@ -239,14 +249,27 @@ def contact_integrals(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, gravi
     r, b = wheel.radius, wheel.width
     theta_f, theta_r, theta_m = contact_angles(soil, wheel, sinkage, slip)
     driving, q, locked, w = _kinematics(slip)
-    first, second = _jx_crossings(theta_f, theta_r, theta_m, q, driving)
+    abs_beta = jnp.abs(slip_angle)
+    k_x = soil.kx0 + soil.kx1 * abs_beta
+    k_y = soil.ky0 + soil.ky1 * abs_beta
+    # Near theta_f, |j_x| ~ r (theta_f - theta) |1 - kappa cos theta_f| and
+    # |j_y| ~ r kappa (theta_f - theta) |tan beta|: the shear factors saturate
+    # within a few of these e-folding widths (very thin near a locked wheel).
+    kappa_cos = jnp.where(driving, 1.0 - (1.0 - slip) * jnp.cos(theta_f),
+                          (q - jnp.cos(theta_f)) * w)
+    rate = r * jnp.maximum(jnp.abs(kappa_cos),
+                           jnp.where(driving, 1.0 - slip, w) * jnp.abs(jnp.tan(slip_angle))
+                           * k_x / k_y)
+    layer = LAYER_WIDTHS * k_x / jnp.maximum(rate, 1e-30)
+    first, second = _jx_crossings(theta_f, theta_r, theta_m, q, driving, layer)
 
     dtype = jnp.result_type(theta_f)
     s_nodes, s_weights = (jnp.asarray(a, dtype) for a in _smoothstep_rule(nodes))
     breaks = jnp.sort(jnp.stack(jnp.broadcast_arrays(theta_r, first, theta_m, second,
                                                      theta_f), axis=-1), axis=-1)
     lo = breaks[..., :-1, None]
-    width = breaks[..., 1:, None] - lo
+    hi = breaks[..., 1:, None]
+    width = hi - lo
     theta = lo + width * s_nodes                      # (..., 4, nodes)
     weight = width * s_weights
 
@@ -255,23 +278,35 @@ def contact_integrals(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, gravi
 
     tf, tr, tm = node(theta_f), node(theta_r), node(theta_m)
     cos_f, sin_f = jnp.cos(tf), jnp.sin(tf)
-    cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
+    # Angles are handled as offsets from theta_f, computed without cancellation
+    # (the last panel ends exactly at theta_f), and the trigonometric
+    # differences as cos(tf - d) - cos(tf) = sin(tf) sin(d) - 2 cos(tf) sin^2(d/2):
+    # at small sinkage, cos(theta) - cos(theta_f) is tiny and the plain
+    # difference loses most digits in float32.
+    arc = (tf - hi) + width * (1.0 - s_nodes)          # theta_f - theta >= 0
 
-    # Normal stress: the front law, at the equivalent angle in the rear region.
+    def rotated(d):  # cos(tf - d) - cos(tf), sin(tf) - sin(tf - d) for d >= 0
+        sin_d = jnp.sin(d)
+        half = jnp.sin(0.5 * d)
+        versine = 2.0 * half * half                    # 1 - cos d
+        return sin_f * sin_d - cos_f * versine, sin_f * versine + cos_f * sin_d
+
+    cos_diff, chord = rotated(arc)
+    cos_t, sin_t = cos_f + cos_diff, sin_f - chord
+
+    # Normal stress: the front law, at the equivalent angle in the rear region,
+    # theta_f - theta_eq = (theta - theta_r) (theta_f - theta_m)/(theta_m - theta_r).
     rear = theta < tm
-    theta_eq = jnp.where(rear, tf - (theta - tr) / (tm - tr) * (tf - tm), theta)
-    cos_eq = jnp.where(rear, jnp.cos(theta_eq), cos_t)
-    depth_eq = node(r) * (cos_eq - cos_f)
+    from_exit = (lo - tr) + width * s_nodes            # theta - theta_r >= 0
+    arc_eq = jnp.where(rear, from_exit * (tf - tm) / (tm - tr), arc)
+    depth_eq = node(r) * rotated(arc_eq)[0]
     positive = depth_eq > 0
     depth_safe = jnp.where(positive, depth_eq, 1.0)
     modulus = node(soil.kc / b + soil.kphi)
     sigma = jnp.where(positive, modulus * jnp.exp(node(soil.n) * jnp.log(depth_safe)), 0.0)
 
     # Shear stress (Janosi-Hanamoto, odd in j).
-    abs_beta = jnp.abs(slip_angle)
-    k_x = node(soil.kx0 + soil.kx1 * abs_beta)
-    arc = tf - theta
-    chord = sin_f - sin_t
+    k_x = node(k_x)
     s_n = node(slip)
     a_x = node(r) * jnp.where(node(driving), arc - (1.0 - s_n) * chord, node(q) * arc - chord)
     shear_strength = node(soil.c) + sigma * node(jnp.tan(soil.phi))
@@ -285,14 +320,14 @@ def contact_integrals(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, gravi
     drawbar_pull = rb * jnp.sum(weight * (tau_x * cos_t - sigma * sin_t), axis=(-2, -1))
     torque = r * rb * jnp.sum(weight * tau_x, axis=(-2, -1))
 
-    k_y = node(soil.ky0 + soil.ky1 * abs_beta)
+    k_y = node(k_y)
     a_y = node(r) * jnp.where(node(driving), 1.0 - s_n, 1.0) * arc * node(jnp.tan(slip_angle))
     tau_y = shear_strength * _shear_factor(a_y, node(w), k_y, node(locked))
     d1, d2 = _bulldozing_coefficients(soil.phi)
-    depth = node(r) * (cos_t - cos_f)                 # geometric depth h(theta)
+    depth = node(r) * cos_diff                        # geometric depth h(theta)
     bulldozing = node(d1) * (node(soil.c) * depth
                              + 0.5 * node(d2 * soil.rho * gravity) * depth**2)
-    lateral = rb * tau_y + node(jnp.sign(slip_angle)) * bulldozing * (node(r) - depth * cos_t)
+    lateral = node(rb) * tau_y + node(jnp.sign(slip_angle)) * bulldozing * (node(r) - depth * cos_t)
     side_force = jnp.sum(weight * lateral, axis=(-2, -1))
 
     return {"drawbar_pull": drawbar_pull, "side_force": side_force,

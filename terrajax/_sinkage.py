@@ -35,6 +35,8 @@ __all__ = ["wheel_forces", "solve_sinkage"]
 #: Deepest sinkage the solve may use, as a fraction of the radius.
 MAX_SINKAGE_RATIO = 1.0 - 1e-6
 MAX_STEPS = 40
+#: Nodes per panel of the rule used for the first Newton stage.
+COARSE_NODES = 8
 
 
 def _bekker_start(soil, wheel, load):
@@ -47,25 +49,34 @@ def _bekker_start(soil, wheel, load):
 
 
 def _newton(f, y0, y_max, tol):
-    """Damped Newton on f(y) = 0 with y <= y_max; returns (y, status, steps)."""
+    """Damped Newton on f(y) = 0 with y <= y_max; returns (y, status, steps).
+
+    Newton converges quadratically here (log F_z is nearly linear in log h),
+    so a step of size d leaves an error of order d^2: the loop stops after
+    applying a step below sqrt(tol) instead of spending one more evaluation
+    to confirm it.
+    """
+    stop = jnp.sqrt(tol)
 
     def step(carry):
-        y, k, done = carry
+        y, k, done, _ = carry
         value, slope = jax.jvp(f, (y,), (jnp.ones_like(y),))
         slope_safe = jnp.where(slope > 0, slope, 1.0)
         dy = jnp.clip(-value / slope_safe, -1.0, 1.0)
         y_new = jnp.where(done, y, jnp.minimum(y + dy, y_max))
-        done = done | (jnp.abs(y_new - y) < tol * jnp.maximum(1.0, jnp.abs(y)))
-        return y_new, k + jnp.where(done, 0, 1), done
+        # A state pinned at y_max with F_z still below the load cannot converge.
+        pinned = (y >= y_max) & (value < 0)
+        now_done = (jnp.abs(dy) < stop * jnp.maximum(1.0, jnp.abs(y))) | pinned
+        return y_new, k + jnp.where(done, 0, 1), done | now_done, jnp.where(done, _, pinned)
 
     def keep_going(carry):
-        _, k, done = carry
+        _, k, done, _ = carry
         return jnp.any(~done) & (jnp.max(k) < MAX_STEPS)
 
-    init = (y0, jnp.zeros(y0.shape, jnp.int32), jnp.zeros(y0.shape, bool))
-    y, k, done = jax.lax.while_loop(keep_going, step, init)
-    at_cap = (y >= y_max) & (f(y) < 0)
-    status = jnp.where(at_cap, RESULTS.load_exceeds_capacity,
+    init = (y0, jnp.zeros(y0.shape, jnp.int32), jnp.zeros(y0.shape, bool),
+            jnp.zeros(y0.shape, bool))
+    y, k, done, pinned = jax.lax.while_loop(keep_going, step, init)
+    status = jnp.where(pinned, RESULTS.load_exceeds_capacity,
                        jnp.where(done, RESULTS.successful, RESULTS.max_steps_reached))
     return y, status.astype(jnp.int32), k
 
@@ -82,7 +93,7 @@ def solve_sinkage(soil: Soil, wheel: Wheel, load, slip, slip_angle, gravity=9.80
     log_load = jnp.log(load)
     y_max = jnp.log(MAX_SINKAGE_RATIO * wheel.radius)
 
-    def make_residual(params):
+    def make_residual(params, nodes=nodes):
         soil_, wheel_, log_load_, slip_, slip_angle_, gravity_ = params
 
         def residual(y):
@@ -97,8 +108,18 @@ def solve_sinkage(soil: Soil, wheel: Wheel, load, slip, slip_angle, gravity=9.80
     y0 = jnp.broadcast_to(jnp.log(_bekker_start(soil, wheel, load)), shape).astype(dtype)
     # The iterations see no tangents (stop_gradient); custom_root below attaches
     # the implicit derivative at the root.
-    y_star, status, steps = _newton(make_residual(jax.lax.stop_gradient(params)),
-                                    jax.lax.stop_gradient(y0), y_max, tol)
+    # Two stages: converge on a coarse rule (cheap), then polish on the full
+    # rule, which takes one or two steps from there. The root is that of the
+    # full rule, so accuracy is the full rule's.
+    fixed = jax.lax.stop_gradient(params)
+    y0 = jax.lax.stop_gradient(y0)
+    if nodes > COARSE_NODES:
+        y0, _, coarse_steps = _newton(make_residual(fixed, COARSE_NODES), y0, y_max,
+                                      1e-8)
+    else:
+        coarse_steps = 0
+    y_star, status, steps = _newton(make_residual(fixed), y0, y_max, tol)
+    steps = steps + coarse_steps
 
     def tangent_solve(g, rhs):  # the Jacobian is diagonal: one state, one sinkage
         return rhs / g(jnp.ones_like(rhs))

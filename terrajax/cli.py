@@ -152,6 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 _EXTRA_COMMANDS: list = []
 
+from . import _cli_fit  # noqa: E402
+_EXTRA_COMMANDS.append(_cli_fit.register)
+
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()

@@ -56,18 +56,27 @@ Numerical choices
 
 F_z monotonicity in h (checked numerically)
 -------------------------------------------
-Scanned with 400 log-spaced sinkages h/r in [1e-9, 1 - 1e-9], slips
-s in {-1, -0.99, -0.9, -0.5, -0.2, 0, 0.2, 0.5, 0.8, 1}, |beta| in
-{0, 0.3, 0.6, 1.05} rad, radii {0.05, 0.09, 0.2, 0.5} m, widths
-{0.05, 0.11, 0.3} m, for the six presets of SPEC §1 (ishigami2006 regolith;
-Wong dry sand, sandy loam, clayey soil, US snow; lunar nominal; the last five
-with the regolith's kx*, ky*, rho, a0, a1, lam): normal_force was strictly
-increasing in h over the whole of (0, r) in every case, so
-``sinkage_for_load`` has a unique root and ``max_load`` (F_z at
-h = r (1 - 1e-9)) is the largest load the wheel carries with h < r.  F_z is
-not monotone in general (the shear term r b Int tau_x sin can be negative,
-e.g. braking), so ``sinkage_for_load`` only relies on a sign change between
-h ~ 0 and h ~ r and would return one root if several existed.
+Scan: 179 sinkages h/r in [1e-9, 1 - 1e-9] (log-spaced, dense at both ends)
+x slips {-1, -0.99, -0.9, -0.5, -0.2, 0, 0.2, 0.5, 0.8, 1} x |beta| in
+{0, 0.3, 0.6, 1.05} rad x r in {0.05, 0.2, 0.5} m x b in {0.05, 0.3} m, for
+the six presets in ``PRESETS``.  normal_force is NOT monotone in h in
+general, because the shear term r b Int tau_x sin(theta) is negative in the
+rear region (sin theta < 0) and, when braking, in the front, and at small h
+it dominates the sigma term (shear ~ c h, sigma term ~ h^(n + 1/2)):
+
+* sandy loam, clayey soil: strictly increasing over all of (0, r).
+* regolith, dry sand, lunar: only at s = -1 (locked wheel), F_z < 0 and
+  decreasing for h/r <~ 6e-6 (|F_z| < 4e-6 N); increasing elsewhere.
+* snow (n = 1.6, smallest kphi): driving, s >= 0.2, F_z < 0 for h/r up to
+  ~0.25 (down to -0.82 N at r = 0.05, b = 0.3, s = 1); s = -0.99 has a tiny
+  positive bump (<= 0.007 N) before a dip at h/r ~ 0.01; s = -1 as above.
+
+In every case the non-monotone part lies where F_z < 0.007 N, and F_z is
+strictly increasing from there up to h = r, so for any load above ~0.01 N
+(in particular the >= 1 N loads of the tests) the root of F_z(h) = W is
+unique and ``max_load`` (F_z at h = r (1 - 1e-9)) is the largest load the
+wheel carries with h < r.  ``sinkage_for_load`` relies only on the sign
+change between h = 1e-12 r (F_z < W) and h = r (1 - 1e-12).
 """
 import math
 import warnings
@@ -262,6 +271,11 @@ class _Model:
     def breakpoints(self):
         roots, ext = self.jx_roots()
         pts = [self.tm] + roots + ext
+        # Near a locked wheel the shear factors saturate in a layer at theta_f
+        # that can be far thinner than the patch; quad can step over it, so
+        # add geometrically graded points towards theta_f (model-agnostic).
+        span = self.tf - self.tm
+        pts += [self.tf - span * 10.0 ** (-k) for k in range(1, 13)]
         pts = sorted({p for p in pts if self.tr < p < self.tf})
         return pts
 

@@ -1,0 +1,117 @@
+"""Synthetic single-wheel logs from the model, for tests, demos and experiment design."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+import numpy as np
+
+import terrajax as tj
+
+from ._log import LogMeta, WheelLog, save_log
+
+__all__ = ["synthesize"]
+
+
+def synthesize(
+    soil: tj.Soil,
+    wheel: tj.Wheel,
+    slips: Sequence[float] | np.ndarray,
+    slip_angles: Sequence[float] | np.ndarray,
+    loads: Sequence[float] | np.ndarray,
+    noise: float = 0.0,
+    seed: int = 0,
+    *,
+    grid: bool = True,
+    with_torque: bool = False,
+    with_sinkage: bool = False,
+    gravity: float = 9.80665,
+    nodes: int = tj.DEFAULT_NODES,
+    name: str = "synthetic",
+    path: str | os.PathLike[str] | None = None,
+) -> WheelLog:
+    """A log of model forces, optionally with Gaussian noise, optionally written to disk.
+
+    Rows are the full factorial grid ``loads x slip_angles x slips`` (slip
+    varying fastest), or, with ``grid=False``, the rows given elementwise
+    (the three sequences broadcast against each other).
+
+    Noise is Gaussian with standard deviation ``noise * load`` (N) on drawbar
+    pull and side force (``noise * load * radius`` (N*m) on torque), drawn
+    independently per row from ``numpy.random.default_rng(seed)``; the same
+    sigmas are written as the ``*_std_*`` columns so that
+    :func:`fitting.residual_scales` sees them. Sinkage, when included, is
+    noiseless. ``noise=0`` gives exact model values and no std columns.
+
+    Args:
+        soil: The true soil.
+        wheel: Wheel geometry (m).
+        slips: Slip ratios (-), in [-1, 1].
+        slip_angles: Slip angles (rad).
+        loads: Normal loads (N), > 0.
+        noise: Relative noise level (-), a fraction of the row's load, >= 0.
+        seed: Seed of the noise generator.
+        grid: Full factorial grid (default) or elementwise rows.
+        with_torque: Include a ``torque_nm`` column.
+        with_sinkage: Include a ``sinkage_m`` column.
+        gravity: m/s^2.
+        nodes: Quadrature nodes per panel of the model.
+        name: Log name (sidecar ``name``).
+        path: When given, also write the CSV (and sidecar TOML) there.
+
+    Returns:
+        A 1-D :class:`fitting.WheelLog` (``source`` is ``path`` when written).
+
+    Raises:
+        ValueError: ``noise < 0`` or an input outside the model's domain.
+        RuntimeError: The sinkage solve fails for some row (load beyond what
+            the wheel carries); the message names the state.
+
+    References:
+        Ishigami et al. (2006), the model of :func:`terrajax.wheel_forces`.
+    """
+    if not noise >= 0:
+        raise ValueError(f"noise must be >= 0, got {noise!r}")
+    slips, angles, loads = (np.asarray(x, dtype=np.float64).ravel() if grid
+                            else np.asarray(x, dtype=np.float64)
+                            for x in (slips, slip_angles, loads))
+    if grid:
+        w_, b_, s_ = np.meshgrid(loads, angles, slips, indexing="ij")
+        loads, angles, slips = w_.ravel(), b_.ravel(), s_.ravel()
+    else:
+        slips, angles, loads = (a.ravel() for a in np.broadcast_arrays(slips, angles, loads))
+    out = tj.wheel_forces(soil, wheel, loads, slips, angles, gravity, nodes=nodes)
+    n = slips.size
+    dp = np.asarray(out.drawbar_pull, dtype=np.float64)
+    sf = np.asarray(out.side_force, dtype=np.float64)
+    tq = np.asarray(out.torque, dtype=np.float64)
+    sk = np.asarray(out.sinkage, dtype=np.float64)
+    zeros = np.zeros(n)
+    std_f = noise * loads
+    std_t = noise * loads * float(wheel.radius)
+    if noise > 0:
+        rng = np.random.default_rng(seed)
+        dp = dp + std_f * rng.standard_normal(n)
+        sf = sf + std_f * rng.standard_normal(n)
+        if with_torque:
+            tq = tq + std_t * rng.standard_normal(n)
+    log = WheelLog(
+        slip=slips, slip_angle=angles, load=loads,
+        drawbar_pull=dp, side_force=sf,
+        torque=tq if with_torque else zeros,
+        sinkage=sk if with_sinkage else zeros,
+        drawbar_pull_std=std_f if noise > 0 else zeros,
+        side_force_std=std_f if noise > 0 else zeros,
+        torque_std=std_t if (noise > 0 and with_torque) else zeros,
+        sinkage_std=zeros,
+        has_side_force=np.ones(n, bool),
+        has_torque=np.full(n, bool(with_torque)),
+        has_sinkage=np.full(n, bool(with_sinkage)),
+        mask=np.ones(n, bool),
+        meta=LogMeta(radius=float(wheel.radius), width=float(wheel.width), name=name,
+                     source=None if path is None else str(path)),
+    )
+    if path is not None:
+        save_log(path, log)
+    return log

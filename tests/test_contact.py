@@ -1,0 +1,300 @@
+"""Contact model against the independent quad/brentq reference and analytic limits.
+
+Tolerances: forces are compared relative to the normal force (the load),
+the scale every wheel force is measured against; the torque relative to
+load * radius. Float64 agrees to 1e-9 of that scale, float32 to 1e-4.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import reference as ref
+import terrajax as tj
+
+FORCES = ("drawbar_pull", "side_force", "normal_force", "torque")
+REGOLITH = tj.soils.get("ishigami2006-regolith")
+PAPER_WHEEL = tj.Wheel(radius=0.09, width=0.11)
+
+
+def ref_soil(name):
+    """The reference's own copy of a preset (typed independently from SPEC §1)."""
+    key = {"wong-snow-us": "wong_snow"}.get(name, name.replace("-", "_"))
+    return ref.PRESETS[key]
+
+
+def _stack_soils(names):
+    dicts = [tj.soils.get(n).as_dict() for n in names]
+    return tj.Soil(**{k: np.array([d[k] for d in dicts]) for k in dicts[0]})
+
+
+def _random_states(rng, count):
+    """Random operating points over the domain the issue names."""
+    names = [tj.soils.names()[i % len(tj.soils.names())] for i in range(count)]
+    slip = rng.uniform(-1, 1, count)
+    slip[:6] = [-1.0, -1.0, 0.0, 0.0, 1.0, -0.999]
+    beta = np.radians(rng.uniform(-60, 60, count))
+    beta[6:9] = 0.0
+    radius = rng.uniform(0.05, 0.5, count)
+    width = rng.uniform(0.05, 0.3, count)
+    return names, slip, beta, radius, width
+
+
+def _scale_errors(ours, theirs, radius):
+    scale = np.abs(theirs["normal_force"])
+    errs = {k: np.abs(np.asarray(getattr(ours, k)) - theirs[k]) / scale for k in FORCES}
+    errs["torque"] = errs["torque"] / radius
+    return errs
+
+
+def _reference_batch(fn, names, *args):
+    out = [fn(ref_soil(n), *a) for n, *a in zip(names, *args)]
+    return {k: np.array([o[k] for o in out]) for k in out[0]}
+
+
+@pytest.fixture(scope="module")
+def at_sinkage_cases():
+    rng = np.random.default_rng(20061)
+    names, slip, beta, radius, width = _random_states(rng, 180)
+    sinkage = radius * rng.uniform(0.003, 0.7, len(names))
+    theirs = _reference_batch(ref.forces_at_sinkage, names, radius, width, sinkage, slip, beta)
+    return names, slip, beta, radius, width, sinkage, theirs
+
+
+def test_presets_match_reference_soils():
+    # The reference carries its own copy of the presets, typed from SPEC §1.
+    for name in tj.soils.names():
+        ours = tj.soils.get(name).as_dict()
+        theirs = ref_soil(name)
+        for k, v in theirs.items():
+            assert ours[k] == pytest.approx(v, rel=1e-12), (name, k)
+
+
+def test_forces_at_sinkage_match_reference_float64(at_sinkage_cases):
+    names, slip, beta, radius, width, sinkage, theirs = at_sinkage_cases
+    ours = tj.forces_at_sinkage(_stack_soils(names), tj.Wheel(radius=radius, width=width),
+                                sinkage, slip, beta)
+    assert ours.drawbar_pull.dtype == jnp.float64
+    errs = _scale_errors(ours, theirs, radius)
+    for k, e in errs.items():
+        assert e.max() <= 1e-9, (k, e.max(), names[int(e.argmax())])
+    for k in ("theta_f", "theta_r", "theta_m"):
+        np.testing.assert_allclose(getattr(ours, k), theirs[k], rtol=1e-13, atol=1e-15)
+
+
+def test_forces_at_sinkage_float32(at_sinkage_cases):
+    names, slip, beta, radius, width, sinkage, theirs = at_sinkage_cases
+    f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
+    soil = jax.tree_util.tree_map(f32, _stack_soils(names))
+    ours = tj.forces_at_sinkage(soil, tj.Wheel(radius=f32(radius), width=f32(width)),
+                                f32(sinkage), f32(slip), f32(beta))
+    assert ours.drawbar_pull.dtype == jnp.float32
+    for k, e in _scale_errors(ours, theirs, radius).items():
+        assert e.max() <= 1e-4, (k, e.max())
+
+
+@pytest.fixture(scope="module")
+def load_cases():
+    rng = np.random.default_rng(7)
+    names, slip, beta, radius, width = _random_states(rng, 42)
+    capacity = np.array([ref.max_load(ref_soil(n), r, b, s, bt)
+                         for n, r, b, s, bt in zip(names, radius, width, slip, beta)])
+    # Loads from 1 N to 95 % of what the wheel carries, log-uniform.
+    load = np.exp(rng.uniform(0.0, np.log(0.95 * capacity)))
+    theirs = _reference_batch(ref.wheel_forces, names, radius, width, load, slip, beta)
+    return names, slip, beta, radius, width, load, theirs
+
+
+def test_wheel_forces_match_reference(load_cases):
+    names, slip, beta, radius, width, load, theirs = load_cases
+    ours = tj.wheel_forces(_stack_soils(names), tj.Wheel(radius=radius, width=width),
+                           load, slip, beta)
+    assert np.all(np.asarray(ours.status) == tj.RESULTS.successful)
+    for k, e in _scale_errors(ours, theirs, radius).items():
+        assert e.max() <= 1e-9, (k, e.max())
+    np.testing.assert_allclose(ours.sinkage, theirs["sinkage"], rtol=1e-9)
+    # F_z equals the load after the solve.
+    np.testing.assert_allclose(ours.normal_force, load, rtol=1e-12)
+
+
+def test_wheel_forces_float32(load_cases):
+    names, slip, beta, radius, width, load, theirs = load_cases
+    f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
+    soil = jax.tree_util.tree_map(f32, _stack_soils(names))
+    ours = tj.wheel_forces(soil, tj.Wheel(radius=f32(radius), width=f32(width)), f32(load),
+                           f32(slip), f32(beta))
+    assert ours.sinkage.dtype == jnp.float32
+    for k, e in _scale_errors(ours, theirs, radius).items():
+        assert e.max() <= 1e-4, (k, e.max())
+
+
+# ---------------------------------------------------------------- analytic limits
+
+
+def test_side_force_zero_at_zero_slip_angle_and_odd():
+    slips = jnp.linspace(-1.0, 1.0, 9)
+    f0 = tj.wheel_forces(REGOLITH, PAPER_WHEEL, 64.7, slips, 0.0)
+    assert np.all(np.asarray(f0.side_force) == 0.0)
+    beta = jnp.radians(jnp.array([3.0, 17.0, 45.0]))[:, None]
+    plus = tj.wheel_forces(REGOLITH, PAPER_WHEEL, 64.7, slips, beta)
+    minus = tj.wheel_forces(REGOLITH, PAPER_WHEEL, 64.7, slips, -beta)
+    np.testing.assert_array_equal(plus.side_force, -minus.side_force)
+    assert np.all(np.asarray(plus.side_force) > 0)
+    # Everything else is even in beta.
+    for k in ("drawbar_pull", "torque", "sinkage"):
+        np.testing.assert_array_equal(getattr(plus, k), getattr(minus, k))
+
+
+def _closed_form_normal_only(soil, wheel, h, slip):
+    """F_x, F_z for c = 0, phi -> 0, n = 1 (no shear): integrals in closed form.
+
+    Front: int (cos t - cf) {sin t, cos t} dt; rear: the same at the
+    equivalent angle te = tf - k (t - tr), k = (tf - tm)/(tm - tr), using
+    product-to-sum identities on linear arguments.
+    """
+    r, b = wheel.radius, wheel.width
+    tf = math.acos(1 - h / r)
+    tr = -math.acos(1 - soil.lam * h / r)
+    tm = (soil.a0 + soil.a1 * slip) * tf
+    cf = math.cos(tf)
+    modulus = soil.kc / b + soil.kphi
+    # Front region.
+    fx_front = -(math.cos(tm) - cf) ** 2 / 2
+    fz_front = (0.5 * (tf - tm) + 0.25 * (math.sin(2 * tf) - math.sin(2 * tm))
+                - cf * (math.sin(tf) - math.sin(tm)))
+    # Rear region: cos(te) sin t = [sin(t + te) + sin(t - te)]/2, te = A - k t.
+    k = (tf - tm) / (tm - tr)
+    a = tf + k * tr
+
+    def int_sin(p, q):  # int_tr^tm sin(p t + q) dt
+        return -(math.cos(p * tm + q) - math.cos(p * tr + q)) / p
+
+    def int_cos(p, q):
+        return (math.sin(p * tm + q) - math.sin(p * tr + q)) / p
+
+    i_cos_te_sin = 0.5 * (int_sin(1 - k, a) + int_sin(1 + k, -a))
+    i_cos_te_cos = 0.5 * (int_cos(1 - k, a) + int_cos(1 + k, -a))
+    i_sin = math.cos(tr) - math.cos(tm)
+    i_cos = math.sin(tm) - math.sin(tr)
+    fx_rear = -(i_cos_te_sin - cf * i_sin)
+    fz_rear = i_cos_te_cos - cf * i_cos
+    scale = r * b * modulus * r
+    return scale * (fx_front + fx_rear), scale * (fz_front + fz_rear)
+
+
+def test_shear_vanishes_without_cohesion_and_friction():
+    soil = REGOLITH.replace(c=0.0, phi=1e-12, n=1.0)
+    for slip, h in [(0.3, 0.012), (-0.6, 0.02), (1.0, 0.03)]:
+        f = tj.forces_at_sinkage(soil, PAPER_WHEEL, h, slip, 0.2)
+        fx, fz = _closed_form_normal_only(soil, PAPER_WHEEL, h, slip)
+        assert abs(float(f.torque)) < 1e-9 * float(f.normal_force) * 0.09
+        assert float(f.drawbar_pull) == pytest.approx(fx, rel=1e-11)
+        assert float(f.normal_force) == pytest.approx(fz, rel=1e-11)
+
+
+def test_bulldozing_zero_at_zero_slip_angle_only():
+    no_shear = REGOLITH.replace(ky0=1e3, ky1=0.0)  # tau_y ~ 0: side force is bulldozing
+    tiny = tj.forces_at_sinkage(no_shear, PAPER_WHEEL, 0.015, 0.2, 1e-9).side_force
+    zero = tj.forces_at_sinkage(no_shear, PAPER_WHEEL, 0.015, 0.2, 0.0).side_force
+    assert float(zero) == 0.0
+    assert float(tiny) > 0.0
+
+
+# ---------------------------------------------------------------- Fig. 5 trends
+
+
+@pytest.fixture(scope="module")
+def fig5_grid():
+    return tj.sweep(REGOLITH, PAPER_WHEEL, load=np.array([64.7]),
+                    slip=np.linspace(0.0, 0.8, 17),
+                    slip_angle=np.radians(np.arange(0.0, 31.0, 5.0)))
+
+
+def test_fig5_trends(fig5_grid):
+    """Paper Fig. 5 / §3.3, for s in [0, 0.8] and beta in [0, 30] deg (Table 1 soil).
+
+    In this model each trend holds over that whole range, except that the
+    side force is zero (not rising) at beta = 0.
+    """
+    g = fig5_grid
+    assert np.all(np.asarray(g.status) == 0)
+    dp, fy, tq = (np.asarray(a)[0] for a in (g.drawbar_pull, g.side_force, g.torque))
+    assert np.all(np.diff(dp, axis=0) > 0)      # rises with slip
+    assert np.all(np.diff(dp, axis=1) < 0)      # falls with slip angle
+    assert np.all(np.diff(fy[:, 1:], axis=0) < 0)   # side force falls with slip (beta > 0)
+    assert np.all(np.diff(fy, axis=1) > 0)      # and rises with slip angle
+    assert np.all(np.diff(tq, axis=0) > 0)      # torque rises with slip
+    assert np.all(np.diff(tq, axis=1) < 0)      # and falls with slip angle
+
+
+def test_sweep_matches_pointwise_calls(fig5_grid):
+    g = fig5_grid
+    s, b = np.meshgrid(g.coords["slip"], g.coords["slip_angle"], indexing="ij")
+    direct = tj.wheel_forces(REGOLITH, PAPER_WHEEL, 64.7, s, b)
+    for k in ("drawbar_pull", "side_force", "torque", "sinkage"):
+        np.testing.assert_allclose(np.asarray(getattr(g, k))[0], getattr(direct, k),
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_sweep_with_slope_axis_uses_normal_load():
+    slope = np.radians([0.0, 20.0])
+    g = tj.sweep(REGOLITH, PAPER_WHEEL, load=np.array([60.0]), slip=np.array([0.3]),
+                 slip_angle=np.array([0.1]), slope=slope, chunk=1)
+    assert g.dims == ("load", "slip", "slip_angle", "slope")
+    direct = tj.wheel_forces(REGOLITH, PAPER_WHEEL, 60.0 * np.cos(slope), 0.3, 0.1)
+    np.testing.assert_allclose(np.asarray(g.drawbar_pull)[0, 0, 0], direct.drawbar_pull,
+                               rtol=1e-12)
+    np.testing.assert_allclose(g.normal_load()[0, 0, 0], 60.0 * np.cos(slope))
+
+
+# ---------------------------------------------------------------- transformations
+
+
+def test_jit_vmap_eager_agree():
+    loads = jnp.array([20.0, 64.7, 150.0])
+    slips = jnp.array([-1.0, 0.2, 0.7])
+    betas = jnp.array([0.0, -0.3, 0.5])
+    eager = tj.wheel_forces(REGOLITH, PAPER_WHEEL, loads, slips, betas)
+    jitted = jax.jit(lambda *a: tj.wheel_forces(REGOLITH, PAPER_WHEEL, *a))(loads, slips, betas)
+    vmapped = jax.vmap(lambda *a: tj.wheel_forces(REGOLITH, PAPER_WHEEL, *a))(loads, slips, betas)
+    single = [tj.wheel_forces(REGOLITH, PAPER_WHEEL, float(l), float(s), float(b))
+              for l, s, b in zip(loads, slips, betas)]
+    for k in FORCES + ("sinkage",):
+        np.testing.assert_allclose(getattr(jitted, k), getattr(eager, k), rtol=1e-13)
+        np.testing.assert_allclose(getattr(vmapped, k), getattr(eager, k), rtol=1e-13)
+        np.testing.assert_allclose([float(getattr(o, k)) for o in single], getattr(eager, k),
+                                   rtol=1e-12)
+
+
+def test_soil_and_wheel_are_pytrees_that_vmap():
+    widths = jnp.array([0.08, 0.11, 0.2])
+    wheels = tj.Wheel(radius=jnp.full(3, 0.09), width=widths)
+    out = jax.vmap(lambda w: tj.wheel_forces(REGOLITH, w, 64.7, 0.3, 0.1).sinkage)(wheels)
+    direct = tj.wheel_forces(REGOLITH, tj.Wheel(radius=0.09, width=widths), 64.7, 0.3, 0.1)
+    np.testing.assert_allclose(out, direct.sinkage, rtol=1e-13)
+    assert np.all(np.diff(np.asarray(out)) < 0)  # wider wheel sinks less
+    leaves = jax.tree_util.tree_leaves(REGOLITH)
+    assert len(leaves) == 13
+
+
+# ---------------------------------------------------------------- status
+
+
+def test_overload_is_reported_not_hidden():
+    capacity = ref.max_load(ref_soil("ishigami2006-regolith"), 0.09, 0.11, 0.2, 0.0)
+    out = tj.wheel_forces(REGOLITH, PAPER_WHEEL, jnp.array([64.7, 1.5 * capacity]), 0.2, 0.0,
+                          throw=False)
+    assert list(np.asarray(out.status)) == [tj.RESULTS.successful,
+                                            tj.RESULTS.load_exceeds_capacity]
+    with pytest.raises(RuntimeError, match="load_exceeds_capacity"):
+        tj.wheel_forces(REGOLITH, PAPER_WHEEL, 1.5 * capacity, 0.2, 0.0)
+
+
+def test_traced_invalid_input_gives_status_not_silent_nan():
+    f = jax.jit(lambda s: tj.wheel_forces(REGOLITH, PAPER_WHEEL, 64.7, s, 0.0))
+    out = f(1.5)
+    assert int(out.status) == tj.RESULTS.invalid_input
+    assert np.isnan(float(out.drawbar_pull))
