@@ -30,3 +30,11 @@ from ._rover import OperatingPoint as OperatingPoint
 from ._rover import Rover as Rover
 from ._rover import operating_point as operating_point
 from ._rover import wheel_loads as wheel_loads
+from ._limits import LIMITS as LIMITS
+from ._limits import MaxSlope as MaxSlope
+from ._limits import TraversabilityMap as TraversabilityMap
+from ._limits import max_slope as max_slope
+from ._limits import optimise_design as optimise_design
+from ._limits import required_torque as required_torque
+from ._limits import traction_efficiency as traction_efficiency
+from ._limits import traversability_map as traversability_map

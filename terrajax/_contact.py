@@ -249,7 +249,10 @@ def contact_integrals(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, gravi
     r, b = wheel.radius, wheel.width
     theta_f, theta_r, theta_m = contact_angles(soil, wheel, sinkage, slip)
     driving, q, locked, w = _kinematics(slip)
-    abs_beta = jnp.abs(slip_angle)
+    # |beta| with derivative 0 at beta = 0 (jnp.abs has +1 there): every force
+    # but F_y is even in beta, so its derivative at beta = 0 is exactly 0.
+    nonzero = slip_angle != 0
+    abs_beta = jnp.where(nonzero, jnp.abs(jnp.where(nonzero, slip_angle, 1.0)), 0.0)
     k_x = soil.kx0 + soil.kx1 * abs_beta
     k_y = soil.ky0 + soil.ky1 * abs_beta
     # Near theta_f, |j_x| ~ r (theta_f - theta) |1 - kappa cos theta_f| and

@@ -473,16 +473,41 @@ class TraversabilityMap(NamedTuple):
 
 
 def _map_cells(soil, rover, slopes, headings, s_max, nodes):
-    aa, hh = jnp.meshgrid(slopes, headings, indexing="ij")
+    """Scan over increasing slope, all headings at once, warm-started.
 
-    def cell(a, h):
-        op = _operating_point(soil, rover, a, h, s_max, nodes, False)
-        return (_classify(op), op.slip, op.slip_angle, op.torque_ratio,
-                jnp.min(op.loads, -1), op.status)
+    Each row's Newton iteration starts from the previous row's solution
+    (continuation in alpha: 2-4 steps a row). A heading that has lost its
+    steady state (trafficability) or tipped stays so at steeper slopes
+    (assumed monotone): those cells are not iterated again.
+    """
+    sg = jax.lax.stop_gradient
+    soil, rover = sg(soil), sg(rover)
+    dtype = jnp.result_type(slopes, headings, rover.mass)
+    n_h = headings.shape[0]
+    guess0 = jnp.stack([jnp.full((n_h,), 0.1, dtype), jnp.zeros((n_h,), dtype)], -1)
 
-    # vmap over the flat grid: one batched Newton for all cells.
-    out = jax.vmap(cell)(aa.reshape(-1), hh.reshape(-1))
-    return tuple(o.reshape(aa.shape) for o in out)
+    def row(carry, alpha):
+        guess, alive = carry
+        a = jnp.full((n_h,), alpha, dtype)
+        s, b, conv, within = _newton_balance(soil, rover, a, headings, s_max, nodes, guess,
+                                             active=alive)
+        loads = wheel_loads(rover, a, headings)
+        forces = _rover_forces(soil, rover, loads, s, b, nodes)
+        ratio = jnp.max(forces.torque / rover.torque_limit, -1)
+        tipped = jnp.min(loads, -1) <= 0
+        steady = alive & conv & within & ~tipped
+        code = jnp.where(tipped, TIPOVER, jnp.where(~steady, TRAFFICABILITY,
+                                                    jnp.where(ratio >= 1.0, MOBILITY, NONE)))
+        status = jnp.where(tipped, RESULTS.tipover,
+                           jnp.where(steady, RESULTS.successful, RESULTS.no_steady_state))
+        nan = jnp.nan
+        out = (code.astype(jnp.int32), jnp.where(steady, s, nan), jnp.where(steady, b, nan),
+               jnp.where(steady, ratio, nan), jnp.min(loads, -1), status.astype(jnp.int32))
+        new_guess = jnp.where(steady[:, None], jnp.stack([s, b], -1), guess)
+        return (new_guess, steady), out
+
+    _, out = jax.lax.scan(row, (guess0, jnp.ones((n_h,), bool)), slopes.astype(dtype))
+    return out
 
 
 _map_cells_jit = jax.jit(_map_cells, static_argnames=("nodes",))
@@ -492,9 +517,12 @@ def traversability_map(soil: Soil, rover: Rover, slopes, headings, *, s_max=1.0,
                        nodes: int = DEFAULT_NODES) -> TraversabilityMap:
     """Operating point and violated criterion on a slope x heading grid.
 
-    One compiled, vmapped call: every cell runs the crossing operating-point
-    Newton iteration (from (s, beta_v) = (0.1, 0)) and is classified as
-    traversable, mobility-, trafficability- or tip-over-limited.
+    One compiled call: a scan over increasing slope, all headings batched,
+    each row's crossing Newton iteration warm-started from the row below;
+    every cell is classified as traversable, mobility-, trafficability- or
+    tip-over-limited. Assumes that a heading which loses its steady state
+    (or tips) at some slope stays so at steeper ones. `slopes` should
+    increase from a gentle slope (0 is fine).
 
     Args:
         soil, rover: Parameters.

@@ -109,7 +109,9 @@ class Rover:
             of mass must project strictly inside their convex hull.
         cg_height: Centre-of-mass height H above the contact plane, m (>= 0).
         torque_limit: Motor torque limit tau_limit, N*m (> 0), scalar or (N,).
-        steering: Steering angles delta_i, rad, (N,) (default zeros), |delta| < pi/2.
+        steering: Steering angles delta_i, rad, (N,), |delta| < pi/2; None (the
+            default) means no steering, known statically (so that climbing
+            straight up uses the exact scalar solvers even under `grad`).
         gravity: m/s^2 (> 0); `EARTH`, `MOON`, `MARS` are presets.
 
     Validation runs on concrete values only (traced fields pass through).
@@ -144,7 +146,9 @@ class Rover:
         n = pos.shape[0]
         if n < 3:
             raise ValueError(f"Rover needs at least 3 wheels, got {n}")
-        steering = jnp.zeros(n) if self.steering is None else jnp.asarray(self.steering)
+        # None (no steering) is kept: it is static pytree structure, so the
+        # straight-climbing solver can be chosen at trace time even under grad.
+        steering = None if self.steering is None else jnp.asarray(self.steering)
         object.__setattr__(self, "wheel", wheel)
         object.__setattr__(self, "wheel_positions", pos)
         object.__setattr__(self, "steering", steering)
@@ -165,10 +169,11 @@ class Rover:
             if np.shape(getattr(self, name)) != ():
                 raise ValueError(f"Rover.{name} must be a scalar")
         _check_shape("Rover.torque_limit", self.torque_limit, n)
-        _check_shape("Rover.steering", self.steering, n)
+        if self.steering is not None:
+            _check_shape("Rover.steering", self.steering, n)
         _check_shape("Rover.wheel.radius", self.wheel.radius, n)
         _check_shape("Rover.wheel.width", self.wheel.width, n)
-        steer = check_finite_array("Rover.steering", self.steering)
+        steer = None if self.steering is None else check_finite_array("Rover.steering", self.steering)
         if steer is not None and np.any(np.abs(steer) >= math.pi / 2):
             raise ValueError(f"Rover.steering must be in (-pi/2, pi/2) rad, got {steer!r}")
         pos = check_finite_array("Rover.wheel_positions", self.wheel_positions)
@@ -189,6 +194,13 @@ class Rover:
             raise ValueError(
                 "with equal-stiffness load sharing some wheel carries no load on flat "
                 f"ground (load shares {shares.round(4).tolist()}); move the centre of mass")
+
+    @property
+    def steering_angles(self):
+        """Steering angles, rad, (N,) (zeros when `steering` is None)."""
+        if self.steering is None:
+            return jnp.zeros(self.num_wheels, jnp.result_type(self.wheel_positions))
+        return jnp.broadcast_to(self.steering, (self.num_wheels,))
 
     @property
     def num_wheels(self) -> int:
@@ -314,8 +326,9 @@ def wheel_kinematics(rover: Rover, slip, slip_angle):
         (wheel_slip, wheel_slip_angle), each (..., N).
     """
     slip = jnp.asarray(slip)[..., None]
-    beta = jnp.asarray(slip_angle)[..., None] - rover.steering
-    radius = jnp.broadcast_to(rover.wheel.radius, rover.steering.shape)
+    steering = rover.steering_angles
+    beta = jnp.asarray(slip_angle)[..., None] - steering
+    radius = jnp.broadcast_to(rover.wheel.radius, steering.shape)
     # kappa = v_x / (r omega): body ratio, then per wheel.
     driving = slip >= 0
     kappa_body = jnp.where(driving, 1.0 - slip, 1.0 / jnp.where(driving, 1.0, 1.0 + slip))
@@ -340,7 +353,7 @@ def _rover_forces(soil, rover, loads, slip, slip_angle, nodes):
 
 def _traction(rover, forces, slip_angle):
     """Sum over wheels of R(delta_i) (F_x, -F_y), body frame, N: (..., 2)."""
-    c, s = jnp.cos(rover.steering), jnp.sin(rover.steering)
+    c, s = jnp.cos(rover.steering_angles), jnp.sin(rover.steering_angles)
     fx, fy = forces.drawbar_pull, -forces.side_force
     return jnp.stack([jnp.sum(c * fx - s * fy, -1), jnp.sum(s * fx + c * fy, -1)], -1)
 
@@ -515,9 +528,20 @@ def _straight_slip(soil, rover, slope, s_max, nodes):
     return jnp.where(found, s_imp, s), found
 
 
+#: Largest body slip angle of a steady state, rad (30 deg, the range of the
+#: paper's side-force data); beyond it the rover is skidding down the slope.
+BETA_MAX = math.radians(30.0)
+
+
 def _newton_balance(soil, rover, slope, heading, s_max, nodes, guess=None,
-                    max_steps: int = 30):
-    """Damped Newton on (slip, body slip angle) for the 2-vector force balance."""
+                    max_steps: int = 30, active=None):
+    """Damped Newton on (slip, body slip angle) for the 2-vector force balance.
+
+    The side force jumps at beta = 0 (the bulldozing term is sign(beta) R_b),
+    so a small lateral demand is met at beta = 0 exactly, like static
+    friction: the iterate snaps to beta = 0 when it would cross zero, and a
+    lateral residual within the bulldozing band sum R_b(0+) counts as balanced.
+    """
     dtype = jnp.result_type(slope, heading, rover.mass, soil.c)
     tol = 1e-10 if dtype == jnp.float64 else 1e-5
 
@@ -534,10 +558,15 @@ def _newton_balance(soil, rover, slope, heading, s_max, nodes, guess=None,
     shape = jnp.broadcast_shapes(jnp.shape(slope), jnp.shape(heading))
     if guess is None:
         guess = jnp.stack([jnp.full(shape, 0.1, dtype), jnp.zeros(shape, dtype)], -1)
+    guess = jax.lax.stop_gradient(jnp.broadcast_to(guess, shape + (2,))).astype(dtype)
+    active = jnp.ones(shape, bool) if active is None else active
     s_hi = jnp.asarray(1.0, dtype)
-    beta_hi = 1.3  # rad; a body slip angle beyond ~75 deg is not steady travel
-
+    beta_hi = 1.3  # rad; iterate bound (the steady-state bound is BETA_MAX)
     eye = jnp.eye(2, dtype=dtype)
+    # Bulldozing band: lateral force at beta = 0+ minus that at 0 (= 0).
+    probe = jnp.stack([guess[..., 0], jnp.full(shape, 1e-7, dtype)], -1)
+    need_y = -jnp.sin(slope) * jnp.sin(heading)
+    band = jnp.abs(f0(probe)[..., 1] - need_y) * 0.999
 
     def jac(x):
         # Both Jacobian columns from one traced jvp (vmapped over tangents).
@@ -545,6 +574,11 @@ def _newton_balance(soil, rover, slope, heading, s_max, nodes, guess=None,
             return jax.jvp(f0, (x,), (jnp.broadcast_to(t, x.shape),))
         r, cols = jax.vmap(column, out_axes=(None, 0))(eye)
         return r, cols[0], cols[1]
+
+    def balanced(x, r):
+        at_zero = x[..., 1] == 0
+        return (jnp.abs(r[..., 0]) < tol) & ((jnp.abs(r[..., 1]) < tol)
+                                              | (at_zero & (jnp.abs(r[..., 1]) <= band)))
 
     def step(carry):
         x, k, done, stuck = carry
@@ -556,16 +590,23 @@ def _newton_balance(soil, rover, slope, heading, s_max, nodes, guess=None,
         det_safe = jnp.where(ok, det, 1.0)
         ds = -(d * r[..., 0] - b * r[..., 1]) / det_safe
         db = -(-c * r[..., 0] + a * r[..., 1]) / det_safe
-        # Singular Jacobian: a small gradient-like step on the slip.
-        ds = jnp.where(ok, ds, 0.05)
-        db = jnp.where(ok, db, 0.0)
+        # At beta = 0 within the band only the slip equation is live.
+        in_band = (x[..., 1] == 0) & (jnp.abs(r[..., 1]) <= band)
+        ds = jnp.where(in_band, -r[..., 0] / jnp.where(a != 0, a, 1.0), ds)
+        db = jnp.where(in_band, 0.0, db)
+        ds = jnp.where(ok | in_band, ds, 0.05)
+        db = jnp.where(ok | in_band, db, 0.0)
         # Damp: at most 0.15 in slip and 0.15 rad in angle per step.
         scale = jnp.minimum(1.0, jnp.minimum(0.15 / (jnp.abs(ds) + 1e-30),
                                              0.15 / (jnp.abs(db) + 1e-30)))
         s_new = jnp.clip(x[..., 0] + scale * ds, SLIP_MIN, s_hi)
-        b_new = jnp.clip(x[..., 1] + scale * db, -beta_hi, beta_hi)
-        converged = jnp.max(jnp.abs(r), -1) < tol
-        # Pinned at full slip and still asking for more: no steady state.
+        b_new = x[..., 1] + scale * db
+        # The side force jumps at beta = 0: never step across it; halve towards
+        # it instead, and snap to 0 when close (then the band test applies).
+        b_new = jnp.where(b_new * x[..., 1] < 0, 0.5 * x[..., 1], b_new)
+        b_new = jnp.where(jnp.abs(b_new) < 1e-9, 0.0, b_new)
+        b_new = jnp.clip(b_new, -beta_hi, beta_hi)
+        converged = balanced(x, r)
         pinned = (x[..., 0] >= s_hi) & (ds > 0)
         stuck_new = jnp.where(pinned, stuck + 1, 0)
         done_new = done | converged | (stuck_new >= 3)
@@ -575,19 +616,17 @@ def _newton_balance(soil, rover, slope, heading, s_max, nodes, guess=None,
     def cond(carry):
         return jnp.any(~carry[2]) & (carry[1] < max_steps)
 
-    init = (jax.lax.stop_gradient(guess).astype(dtype), 0, jnp.zeros(shape, bool),
-            jnp.zeros(shape, jnp.int32))
+    init = (guess, 0, ~active, jnp.zeros(shape, jnp.int32))
     x, _, _, _ = jax.lax.while_loop(cond, step, init)
     r = f0(x)
-    converged = jnp.max(jnp.abs(r), -1) < 10 * tol
-    within = x[..., 0] <= s_max * (1 + 1e-12)
+    converged = balanced(x, jnp.where(jnp.abs(r) < 10 * tol, 0.0, r)) | (
+        jnp.max(jnp.abs(r), -1) < 10 * tol)
+    within = (x[..., 0] <= s_max * (1 + 1e-12)) & (jnp.abs(x[..., 1]) <= BETA_MAX)
     x_safe = jnp.where(converged[..., None], x, guess)
 
     def tangent_solve(g, rhs):
         # 2x2 Jacobian of the residual, column by column.
-        e0 = jnp.stack([jnp.ones(shape, dtype), jnp.zeros(shape, dtype)], -1)
-        e1 = jnp.stack([jnp.zeros(shape, dtype), jnp.ones(shape, dtype)], -1)
-        c0, c1 = g(e0), g(e1)
+        c0, c1 = g(jnp.broadcast_to(eye[0], rhs.shape)), g(jnp.broadcast_to(eye[1], rhs.shape))
         det = c0[..., 0] * c1[..., 1] - c1[..., 0] * c0[..., 1]
         ok = jnp.abs(det) > 1e-300
         det = jnp.where(ok, det, 1.0)
@@ -603,9 +642,11 @@ def _newton_balance(soil, rover, slope, heading, s_max, nodes, guess=None,
 
 def _is_straight(rover, heading) -> bool:
     """Straight climbing (psi = 0, no steering) known at trace time?"""
-    if not is_concrete((heading, rover.steering)):
+    if not is_concrete(heading) or np.any(np.asarray(heading) != 0):
         return False
-    return bool(np.all(np.asarray(heading) == 0) and np.all(np.asarray(rover.steering) == 0))
+    if rover.steering is None:
+        return True
+    return is_concrete(rover.steering) and bool(np.all(np.asarray(rover.steering) == 0))
 
 
 def _operating_point(soil, rover, slope, heading, s_max, nodes, straight, guess=None):

@@ -35,8 +35,6 @@ __all__ = ["wheel_forces", "solve_sinkage"]
 #: Deepest sinkage the solve may use, as a fraction of the radius.
 MAX_SINKAGE_RATIO = 1.0 - 1e-6
 MAX_STEPS = 40
-#: Nodes per panel of the rule used for the first Newton stage.
-COARSE_NODES = 8
 
 
 def _bekker_start(soil, wheel, load):
@@ -93,7 +91,7 @@ def solve_sinkage(soil: Soil, wheel: Wheel, load, slip, slip_angle, gravity=9.80
     log_load = jnp.log(load)
     y_max = jnp.log(MAX_SINKAGE_RATIO * wheel.radius)
 
-    def make_residual(params, nodes=nodes):
+    def make_residual(params):
         soil_, wheel_, log_load_, slip_, slip_angle_, gravity_ = params
 
         def residual(y):
@@ -108,18 +106,9 @@ def solve_sinkage(soil: Soil, wheel: Wheel, load, slip, slip_angle, gravity=9.80
     y0 = jnp.broadcast_to(jnp.log(_bekker_start(soil, wheel, load)), shape).astype(dtype)
     # The iterations see no tangents (stop_gradient); custom_root below attaches
     # the implicit derivative at the root.
-    # Two stages: converge on a coarse rule (cheap), then polish on the full
-    # rule, which takes one or two steps from there. The root is that of the
-    # full rule, so accuracy is the full rule's.
     fixed = jax.lax.stop_gradient(params)
     y0 = jax.lax.stop_gradient(y0)
-    if nodes > COARSE_NODES:
-        y0, _, coarse_steps = _newton(make_residual(fixed, COARSE_NODES), y0, y_max,
-                                      1e-8)
-    else:
-        coarse_steps = 0
     y_star, status, steps = _newton(make_residual(fixed), y0, y_max, tol)
-    steps = steps + coarse_steps
 
     def tangent_solve(g, rhs):  # the Jacobian is diagonal: one state, one sinkage
         return rhs / g(jnp.ones_like(rhs))
