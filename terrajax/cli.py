@@ -154,13 +154,20 @@ _EXTRA_COMMANDS: list = []
 
 from . import _cli_fit  # noqa: E402
 _EXTRA_COMMANDS.append(_cli_fit.register)
+from . import _cli_report  # noqa: E402
+_EXTRA_COMMANDS.append(_cli_report.register)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    import jax
+
     try:
-        return int(args.func(args) or 0)
+        # The application computes in float64 (scoped: the library never
+        # changes the global JAX configuration).
+        with jax.enable_x64(True):
+            return int(args.func(args) or 0)
     except (CliError, ValueError, KeyError, FileNotFoundError, RuntimeError) as err:
         msg = err.args[0] if isinstance(err, KeyError) and err.args else err
         print(f"terrajax {args.command}: error: {msg}", file=sys.stderr)
