@@ -17,6 +17,8 @@ from ._sinkage import solve_sinkage as solve_sinkage
 from ._sinkage import wheel_forces as wheel_forces
 from ._sweep import Sweep as Sweep
 from ._sweep import sweep as sweep
+from ._distributed import distributed_initialize as distributed_initialize
+from ._distributed import process_slice as process_slice
 from ._io import load_soil as load_soil
 from ._io import save_soil as save_soil
 

@@ -385,8 +385,8 @@ def traction_efficiency(soil: Soil, wheel: Wheel, load, slip_angle=0.0, *,
     b = (x2**2 * (y0 - y1) + x1**2 * (y2 - y0) + x0**2 * (y1 - y2)) / denom
     vertex = jnp.where(a < 0, -b / (2 * jnp.where(a < 0, a, -1.0)), x1)
     best = jnp.clip(vertex, x0, x2)
-    best_eff = jnp.where(a < 0, y1 - a * (best - x1) ** 2 * 0 + a * best**2 + b * best
-                         + (y1 - a * x1**2 - b * x1), y1)
+    # The parabola a x^2 + b x + c through the three points, at its vertex.
+    best_eff = jnp.where(a < 0, a * (best**2 - x1**2) + b * (best - x1) + y1, y1)
     return TractionEfficiency(slip=slips, drawbar_pull=f.drawbar_pull, torque=f.torque,
                               effectiveness=eff, power_efficiency=power, best_slip=best,
                               best_effectiveness=best_eff)

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["fig5"]
+__all__ = ["fig5", "traversability_map"]
 
 
 def fig5(result, path: Path, *, title: str = "", data=None) -> None:
@@ -44,5 +44,37 @@ def fig5(result, path: Path, *, title: str = "", data=None) -> None:
     axes[0].legend(title="slip angle β", fontsize=8)
     if title:
         fig.suptitle(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def traversability_map(result, path: Path, *, title: str = "") -> None:
+    """Binding criterion per (slope, heading) cell of a `terrajax.TraversabilityMap`.
+
+    Args:
+        result: `TraversabilityMap` (slopes x headings, rad).
+        path: PNG path.
+        title: figure title.
+    """
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+    from ._limits import LIMITS
+
+    code = np.asarray(result.limit_code)
+    # Colour order follows LIMITS: mobility, trafficability, tipover, none.
+    cmap = ListedColormap(["tab:orange", "tab:red", "tab:purple", "tab:green"])
+    norm = BoundaryNorm(np.arange(-0.5, len(LIMITS)), cmap.N)
+    fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
+    heads = np.degrees(result.headings)
+    slopes = np.degrees(result.slopes)
+    mesh = ax.pcolormesh(heads, slopes, code, cmap=cmap, norm=norm, shading="nearest")
+    cbar = fig.colorbar(mesh, ax=ax, ticks=range(len(LIMITS)))
+    cbar.ax.set_yticklabels(["mobility", "trafficability", "tip-over", "traversable"])
+    ax.plot(heads, np.degrees(result.max_slope_per_heading()), "k-", lw=1, label="max slope")
+    ax.set_xlabel("heading from uphill ψ [deg]")
+    ax.set_ylabel("slope α [deg]")
+    ax.legend(loc="upper right", fontsize=8)
+    if title:
+        ax.set_title(title)
     fig.savefig(path, dpi=110)
     plt.close(fig)

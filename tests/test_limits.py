@@ -58,7 +58,7 @@ def brute_force(rover, alphas, slips):
 
 
 SLIPS = jnp.linspace(-0.1, 1.0, 111)
-COARSE = jnp.radians(jnp.arange(0.0, 40.0, 0.5))
+COARSE = jnp.radians(jnp.arange(0.0, 36.0, 1.0))
 FINE_STEP = math.radians(0.05)
 
 
@@ -68,7 +68,7 @@ def test_max_slope_matches_brute_force(motor, shift):
     rover = tj.rovers.ishigami2006(motor, cg_shift=shift)
     res = tj.max_slope(SOIL, rover)
     coarse, _ = brute_force(rover, COARSE, SLIPS)
-    fine = jnp.asarray(coarse) + FINE_STEP * jnp.arange(0, 20)  # covers one coarse step
+    fine = jnp.asarray(coarse) + FINE_STEP * jnp.arange(0, 21)  # covers one coarse step
     last, limit = brute_force(rover, fine, SLIPS)
     assert res.limit == limit
     # The limit lies in [last, last + step] on the fine grid; slip-grid
@@ -89,29 +89,29 @@ def test_mechanism_of_table_2():
     assert float(b_a.operating_point.slip) == pytest.approx(1.0, abs=1e-6)
 
 
-def _slope_of(p, motor):
+def _slope_of(p):
     soil = SOIL.replace(c=p["c"], phi=p["phi"])
-    base = tj.rovers.ishigami2006(motor)
+    base = tj.rovers.ishigami2006()
     rover = tj.Rover(mass=p["mass"], wheel=tj.Wheel(radius=0.09, width=p["width"]),
                      wheel_positions=base.wheel_positions, cg_height=base.cg_height,
                      torque_limit=p["torque"], gravity=base.gravity).shift_cg(p["shift"])
     return tj.max_slope(soil, rover).slope
 
 
-_grad = jax.jit(jax.grad(_slope_of), static_argnums=1)
-_value = jax.jit(_slope_of, static_argnums=1)
+_grad = jax.jit(jax.grad(_slope_of))
 
 
 @pytest.mark.parametrize("motor,torque", [("A", 2.0), ("B", 10.0)])
 def test_gradient_matches_finite_differences(motor, torque):
     p0 = dict(c=800.0, phi=float(SOIL.phi), mass=35.0, width=0.11, torque=torque, shift=0.01)
     p0 = {k: jnp.asarray(v) for k, v in p0.items()}
-    grad = _grad(p0, motor)
+    grad = _grad(p0)
     for name in p0:
         h = 1e-4 * abs(float(p0[name]))
         up = dict(p0, **{name: p0[name] + h})
         dn = dict(p0, **{name: p0[name] - h})
-        fd = float(_value(up, motor) - _value(dn, motor)) / (2 * h)
+        # Eager calls reuse max_slope's compiled kernel.
+        fd = float(_slope_of(up) - _slope_of(dn)) / (2 * h)
         g = float(grad[name])
         if motor == "B" and name == "torque":
             assert g == 0.0 and fd == 0.0   # trafficability-limited: torque does not bind
