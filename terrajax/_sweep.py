@@ -53,6 +53,28 @@ class Sweep(NamedTuple):
         return named["load"] * np.cos(named.get("slope", 0.0))
 
 
+_POINTS = jax.sharding.PartitionSpec("points")
+
+
+def _points_mesh(num_devices: int) -> jax.sharding.Mesh:
+    """1-D mesh over the first `num_devices` local devices.
+
+    The axis is `Auto`, not `Explicit` (the default of `jax.make_mesh` in
+    recent JAX): the flat index vector is created replicated inside `jit`,
+    and an Auto axis lets `shard_map` reshard it to its in_specs instead of
+    rejecting it. Local devices, not `jax.devices()`: under
+    `jax.distributed` each process shards its own grid over its own devices
+    (see `terrajax.process_slice` for splitting a grid over processes).
+    """
+    local = jax.local_devices()
+    if not 1 <= num_devices <= len(local):
+        raise ValueError(f"devices must be in [1, {len(local)}] (local devices), "
+                         f"got {num_devices}")
+    return jax.make_mesh((num_devices,), ("points",),
+                         axis_types=(jax.sharding.AxisType.Auto,),
+                         devices=local[:num_devices])
+
+
 def _sweep_flat(soil, wheel, gravity, axes, *, chunk, nodes, num_devices):
     sizes = tuple(int(a.shape[0]) for a in axes)
     total = int(np.prod(sizes))
@@ -72,9 +94,11 @@ def _sweep_flat(soil, wheel, gravity, axes, *, chunk, nodes, num_devices):
 
     indices = jnp.arange(padded, dtype=jnp.int32)
     if num_devices > 1:
-        mesh = jax.make_mesh((num_devices,), ("points",))
-        spec = jax.sharding.PartitionSpec("points")
-        run = jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec)
+        # check_vma=False: the kernel's while_loop starts from fresh (unvarying)
+        # constants, which the varying-manual-axes check rejects; the shards
+        # never communicate, so there is nothing for that check to protect.
+        run = jax.shard_map(run, mesh=_points_mesh(num_devices), in_specs=_POINTS,
+                            out_specs=_POINTS, check_vma=False)
     out = run(indices)
     return tuple(o.reshape(-1)[:total].reshape(sizes) for o in out)
 

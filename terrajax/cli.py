@@ -154,6 +154,8 @@ _EXTRA_COMMANDS: list = []
 
 from . import _cli_fit  # noqa: E402
 _EXTRA_COMMANDS.append(_cli_fit.register)
+from . import _cli_limits  # noqa: E402
+_EXTRA_COMMANDS.append(_cli_limits.register)
 from . import _cli_report  # noqa: E402
 _EXTRA_COMMANDS.append(_cli_report.register)
 

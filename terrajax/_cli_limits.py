@@ -1,0 +1,77 @@
+"""`terrajax limits`: the slope-limits table and the traversability map."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["register", "limits_table"]
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("limits", help="max slope climbing/crossing per rover; map PNG")
+    p.add_argument("--soil", default="ishigami2006-regolith",
+                   help="soil preset name or TOML file (e.g. from `terrajax fit`)")
+    p.add_argument("--rover", action="append", default=None,
+                   help="rover preset name or TOML (repeatable); default: the paper's four "
+                        "Motor x Config presets")
+    p.add_argument("--gravity", default=None, help="earth, moon, mars or m/s^2 (overrides the rover's)")
+    p.add_argument("--heading-deg", type=float, action="append", default=None,
+                   help="heading from uphill, deg (repeatable); default 0 and 90")
+    p.add_argument("--map-max-slope-deg", type=float, default=40.0)
+    p.add_argument("--map-slope-step-deg", type=float, default=1.0)
+    p.add_argument("--map-heading-step-deg", type=float, default=10.0)
+    p.add_argument("--out", default="limits_out", help="output folder for map.png")
+    p.set_defaults(func=cmd_limits)
+
+
+def limits_table(soil, named_rovers, headings) -> list[dict]:
+    """Rows of max slope per rover and heading (angles in deg)."""
+    import terrajax as tj
+
+    rows = []
+    for name, rover in named_rovers:
+        for heading in headings:
+            res = tj.max_slope(soil, rover, heading)
+            rows.append(dict(rover=name, heading_deg=math.degrees(heading),
+                             slope_deg=float(np.degrees(res.slope)), limit=str(res.limit),
+                             mobility_deg=float(np.degrees(res.mobility_slope)),
+                             trafficability_deg=float(np.degrees(res.trafficability_slope)),
+                             tipover_deg=float(np.degrees(res.tipover_slope))))
+    return rows
+
+
+def cmd_limits(args) -> int:
+    import terrajax as tj
+    from terrajax import _plots
+    from terrajax._io import load_soil
+    from terrajax._rover import gravity_from_name
+    from terrajax._rover_io import load_rover
+
+    soil = load_soil(args.soil)
+    specs = args.rover or tj.rovers.names()
+    named = [(str(s), load_rover(s)) for s in specs]
+    if args.gravity is not None:
+        g = gravity_from_name(args.gravity)
+        named = [(n, r.replace(gravity=g)) for n, r in named]
+    headings = [math.radians(h) for h in (args.heading_deg or [0.0, 90.0])]
+    print(f"soil {args.soil}; {len(named)} rover(s); headings "
+          f"{', '.join(f'{math.degrees(h):g}' for h in headings)} deg", flush=True)
+    rows = limits_table(soil, named, headings)
+    print(f"{'rover':<34} {'heading':>7} {'max slope':>9}  {'binding':<15} "
+          f"{'mobility':>8} {'traffic.':>8} {'tip-over':>8}")
+    for r in rows:
+        print(f"{r['rover']:<34} {r['heading_deg']:>6.0f}° {r['slope_deg']:>8.2f}°  "
+              f"{r['limit']:<15} {r['mobility_deg']:>7.2f}° {r['trafficability_deg']:>7.2f}° "
+              f"{r['tipover_deg']:>7.2f}°")
+    slopes = np.radians(np.arange(0.0, args.map_max_slope_deg + 1e-9, args.map_slope_step_deg))
+    heads = np.radians(np.arange(0.0, 360.0 + 1e-9, args.map_heading_step_deg))
+    name, rover = named[0]
+    tmap = tj.traversability_map(soil, rover, slopes, heads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    _plots.traversability_map(tmap, out / "map.png", title=f"{name} on {args.soil}")
+    print(f"wrote {out / 'map.png'} ({len(slopes)} slopes x {len(heads)} headings, {name})")
+    return 0

@@ -1,0 +1,59 @@
+"""Smoke run of the benchmark suite (no timing is asserted, only the JSON shape)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_quick_run_writes_expected_json(tmp_path):
+    out = tmp_path / "tmp.json"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    # contact + sweep cover the CLI, the JSON record and the subprocess worker;
+    # the other benchmarks only add compile time here (see the census test).
+    p = subprocess.run([sys.executable, "-m", "benchmarks", "run", "--quick",
+                        "--only", "contact,sweep", "--sizes", "1000", "--out", str(out)],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    run = json.loads(out.read_text())["runs"][-1]
+    env_keys = {"date", "commit", "platform", "device_kind", "jax", "numpy"}
+    assert env_keys <= set(run["environment"])
+    contact = run["benchmarks"]["contact"]["candidates"]
+    assert set(contact) == {"terrajax_f64", "terrajax_f32", "numpy_f64", "scipy_pointwise_f64"}
+    for name, c in contact.items():
+        assert {"median", "p25", "p75", "n"} <= set(c["timing"])
+        assert c["states_per_s"] > 0
+    assert contact["terrajax_f64"]["compile_s"] > 0
+    assert contact["terrajax_f64"]["max_err_vs_scipy"] < 1e-8
+    assert contact["terrajax_f32"]["dtype"] == "float32"
+    (size,) = run["benchmarks"]["sweep"]["sizes"]
+    assert size["size"] == 1000 and size["successful"] == 1000
+    assert {"compile_s", "timing", "rss_peak_kb", "output_bytes", "ns_per_point"} <= set(size)
+
+    p = subprocess.run([sys.executable, "-m", "benchmarks", "plot", str(out),
+                        "--outdir", str(tmp_path / "plots")],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert (tmp_path / "plots" / "contact.png").exists()
+    assert (tmp_path / "plots" / "sweep.png").exists()
+
+
+def test_op_census_counts_the_kernel_work():
+    import jax
+    import jax.numpy as jnp
+
+    import terrajax as tj
+    from benchmarks.bench_profile import _census
+    from terrajax._sinkage import _wheel_forces
+
+    soil, wheel = tj.soils.get("ishigami2006-regolith"), tj.Wheel(0.09, 0.11)
+    one = [jnp.asarray(v) for v in (40.0, 0.3, 0.2)]
+    jaxpr = jax.make_jaxpr(lambda *a: _wheel_forces(soil, wheel, *a, 9.80665, 24))(*one)
+    c1, c3 = _census(jaxpr.jaxpr, 1.0), _census(jaxpr.jaxpr, 3.0)
+    # Every quadrature evaluation takes sines at the 4 x 24 nodes; more Newton
+    # steps mean proportionally more.
+    assert c1["sin"] >= 4 * 24
+    assert c3["sin"] > c1["sin"]
