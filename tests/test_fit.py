@@ -47,6 +47,7 @@ def test_synthesize_grid_and_file(tmp_path):
         fitting.synthesize(TRUE, wheel, [0.1], [0.0], [40.0], noise=-1)
 
 
+@pytest.mark.slow
 def test_recovery_noiseless_two_widths():
     """Acceptance: 2 widths x 9 slips x 7 angles x 2 loads, start 2x away -> <= 1e-4."""
     slips = np.linspace(0.0, 0.8, 9)
@@ -83,6 +84,7 @@ def calibration():
     return datasets, results
 
 
+@pytest.mark.slow
 def test_calibrated_error_bars(calibration):
     """Acceptance: 2 % noise, 50 datasets, truth within 2 SE for >= 90 % of parameters."""
     _, results = calibration
@@ -101,6 +103,7 @@ def test_calibrated_error_bars(calibration):
     assert 0.35 < np.median(chi2) < 0.65
 
 
+@pytest.mark.slow
 def test_batch_matches_individual(calibration):
     datasets, results = calibration
     for k in (0, 7):
@@ -116,6 +119,7 @@ def test_batch_matches_individual(calibration):
 REAL_FIXED = {"n": 1.0}
 
 
+@pytest.mark.slow
 def test_single_width_combines_kc_kphi():
     wheel = tj.Wheel(0.09, 0.11)
     log = fitting.synthesize(TRUE, wheel, [0.0, 0.1, 0.2, 0.4, 0.7], np.deg2rad([0, 15, 30]),
