@@ -40,7 +40,7 @@ from ._results import RESULTS
 from ._rover import (SLIP_MIN, OperatingPoint, Rover, _is_straight, _newton_balance,
                      _operating_point, _rover_forces, _tol, _unchecked_replace,
                      bracketed_root, implicit_scalar_root, tipover_slope, wheel_loads)
-from ._sinkage import _wheel_forces
+from ._sinkage import _wheel_forces_jit
 
 __all__ = ["LIMITS", "MaxSlope", "max_slope", "TractionEfficiency", "traction_efficiency",
            "required_torque", "TraversabilityMap", "traversability_map", "DesignResult",
@@ -373,7 +373,14 @@ def traction_efficiency(soil: Soil, wheel: Wheel, load, slip_angle=0.0, *,
     slips = jnp.linspace(0.005, 1.0, 200) if slips is None else jnp.asarray(slips)
     load_b, slip_b, beta_b = jnp.broadcast_arrays(jnp.asarray(load, slips.dtype), slips,
                                                   jnp.asarray(slip_angle, slips.dtype))
-    f = _wheel_forces(soil, wheel, load_b, slip_b, beta_b, gravity, nodes)
+    # The compiled kernel (cached per shape: shared with `wheel_forces` calls on
+    # the same shapes), then a small compiled post-processing; it used to run
+    # the kernel op by op (~4 s a call).
+    f = _wheel_forces_jit(soil, wheel, load_b, slip_b, beta_b, gravity, nodes)
+    return _traction_efficiency_jit(wheel, slips, f)
+
+
+def _traction_efficiency(wheel, slips, f):
     positive = slips > 0
     eff = jnp.where(positive, f.drawbar_pull / jnp.where(positive, slips, 1.0), -jnp.inf)
     power = f.drawbar_pull * (1 - slips) * wheel.radius / f.torque
@@ -390,6 +397,9 @@ def traction_efficiency(soil: Soil, wheel: Wheel, load, slip_angle=0.0, *,
     return TractionEfficiency(slip=slips, drawbar_pull=f.drawbar_pull, torque=f.torque,
                               effectiveness=eff, power_efficiency=power, best_slip=best,
                               best_effectiveness=best_eff)
+
+
+_traction_efficiency_jit = jax.jit(_traction_efficiency)
 
 
 # --------------------------------------------------------------------------
@@ -552,13 +562,34 @@ class DesignResult(NamedTuple):
         params: Optimised design parameters (same pytree as `init`).
         slope: max_slope of the optimised design, rad.
         objective: Final objective (slope - penalty), rad.
-        history: (steps,) objective per step.
+        history: (steps,) objective per step (at the parameters before the step).
+        limit_code: Criterion binding at the optimised design (index into `LIMITS`).
+        params_history: (steps + 1,) list of the parameters, `init` first.
     """
 
     params: Any
     slope: jax.Array
     objective: jax.Array
     history: np.ndarray
+    limit_code: jax.Array = None
+    params_history: list = None
+
+    @property
+    def limit(self):
+        """Binding criterion at the optimised design ("mobility", ...)."""
+        return LIMITS[int(self.limit_code)]
+
+
+def _design_slope(soil, rover, s_max, nodes):
+    """Straight-climb slope and its limit code, without the operating point."""
+    alpha_m, alpha_t, alpha_tip, _ = _straight_limits(soil, rover, s_max, nodes)
+    return _combine(alpha_m, alpha_t, alpha_tip)
+
+
+# Compiled once per (rover pytree structure, dtypes, nodes): every
+# `optimise_design` call (any make_rover, any penalty) reuses it.
+_design_value_and_grad = jax.jit(jax.value_and_grad(_design_slope, argnums=1, has_aux=True),
+                                 static_argnames=("nodes",))
 
 
 def optimise_design(soil: Soil, make_rover: Callable[[Any], Rover], init, *,
@@ -571,15 +602,21 @@ def optimise_design(soil: Soil, make_rover: Callable[[Any], Rover], init, *,
     penalty(params)`, differentiated implicitly (see `max_slope`). The climb
     angle is a min over criteria and a max over wheels, so it has kinks
     (where two wheels bind at once, typically the optimum of a centre-of-mass
-    shift); Adam with a cosine-decayed step settles on such a kink to within
-    a fraction of the final step.
+    shift): plain gradient ascent oscillates across such a kink; Adam with a
+    decaying step (the default: cosine decay to 2 % of `learning_rate`)
+    settles on it to within a fraction of the final step.
+
+    The slope and its gradient with respect to the rover are one compiled
+    function shared by all calls (compiled once per rover structure and
+    `nodes`); `make_rover` and `penalty` run eagerly each step (with
+    `jax.vjp`), so they should be cheap. `steps=0` just evaluates `init`.
 
     Args:
         soil: `Soil`.
-        make_rover: params -> `Rover`, traceable (e.g. `lambda p:
-            rover.shift_cg(p["dx"])`; use `_unchecked`-style replacements,
-            no validation of tracers happens).
-        init: Initial params pytree.
+        make_rover: params -> `Rover`, differentiable (e.g. `lambda p:
+            rover.shift_cg(p["dx"])`; `Rover(...)` and `.replace` work too, no
+            validation of tracers happens).
+        init: Initial params pytree (of float arrays).
         penalty: Optional params -> scalar (rad) subtracted from the slope
             (a mass or power penalty).
         steps: Optimiser steps.
@@ -589,28 +626,34 @@ def optimise_design(soil: Soil, make_rover: Callable[[Any], Rover], init, *,
         s_max, nodes: As for `max_slope`.
 
     Returns:
-        `DesignResult`.
+        `DesignResult` (`.params`, `.slope`, `.limit`, `.history`).
     """
     import optax
 
     if optimizer is None:
-        optimizer = optax.adam(optax.cosine_decay_schedule(learning_rate, steps, 0.02))
+        optimizer = optax.adam(optax.cosine_decay_schedule(learning_rate, max(steps, 1), 0.02))
+    params = jax.tree_util.tree_map(jnp.asarray, init)
 
-    def objective(p):
-        slope = _max_slope_straight(soil, make_rover(p), s_max, nodes).slope
-        pen = 0.0 if penalty is None else penalty(p)
-        return slope - pen, slope
+    def evaluate(p):
+        rover, pullback = jax.vjp(make_rover, p)
+        (slope, code), g_rover = _design_value_and_grad(soil, rover, s_max, nodes)
+        (grad,) = pullback(g_rover)
+        value = slope
+        if penalty is not None:
+            pen, g_pen = jax.value_and_grad(penalty)(p)
+            value = slope - pen
+            grad = jax.tree_util.tree_map(jnp.subtract, grad, g_pen)
+        return value, slope, code, grad
 
-    value_and_grad = jax.jit(jax.value_and_grad(objective, has_aux=True))
-    state = optimizer.init(init)
-    params = init
-    history = []
+    state = optimizer.init(params)
+    history, trail = [], [params]
     for _ in range(steps):
-        (value, _), grad = value_and_grad(params)
+        value, _, _, grad = evaluate(params)
         history.append(float(value))
-        neg = jax.tree_util.tree_map(lambda g: -g, grad)
+        neg = jax.tree_util.tree_map(jnp.negative, grad)   # optax minimises
         updates, state = optimizer.update(neg, state, params)
         params = optax.apply_updates(params, updates)
-    (value, slope), _ = value_and_grad(params)
+        trail.append(params)
+    value, slope, code, _ = evaluate(params)
     return DesignResult(params=params, slope=slope, objective=value,
-                        history=np.asarray(history))
+                        history=np.asarray(history), limit_code=code, params_history=trail)

@@ -149,14 +149,11 @@ def _sensitivities(fit, soil):
         for config in "AB":
             rover = tj.rovers.ishigami2006(motor, config)
 
-            def slope_of(values):
-                return tj.max_slope(soil.replace(**dict(zip(fields, values))), rover).slope
-
             if not fields:
                 rows.append(dict(motor=motor, config=config, gradient={}, stderr_deg=None))
                 continue
-            x0 = jnp.asarray([getattr(soil, f) for f in fields])
-            grad = np.asarray(jax.grad(slope_of)(x0))
+            full = _slope_grad(soil, rover)
+            grad = np.array([float(getattr(full, f)) for f in fields])
             cov = np.asarray(fit.covariance)
             finite = np.isfinite(np.diag(cov))
             var = float(grad[finite] @ cov[np.ix_(finite, finite)] @ grad[finite])
@@ -168,6 +165,27 @@ def _sensitivities(fit, soil):
                                 for n, g in zip(names, grad)},
                 stderr_deg=float(np.degrees(math.sqrt(max(var, 0.0))))))
     return rows
+
+
+def _canonical(soil):
+    """Every field a strongly typed float64 array, so that compiled functions
+    warmed up on one soil are reused (cache hits) for another."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), soil)
+
+
+def _slope_of(soil, rover):
+    import terrajax as tj
+
+    return tj.max_slope(soil, rover, 0.0).slope
+
+
+# Gradient with respect to every soil field at once (reverse mode costs the
+# same for 1 or 13 of them), compiled once for all rover configurations.
+_slope_grad = jax.jit(jax.grad(_slope_of))
+
+
+SLOPES_DEG = np.arange(0.0, 40.5, 1.0)
+HEADINGS_DEG = np.arange(0.0, 361.0, 10.0)
 
 
 def _img_tag(path: Path, alt: str) -> str:
@@ -333,7 +351,7 @@ def run_report(logs=None, soil=None, rover=None, out_dir="report",
         fit = _fit(log_list, given_soil, step) if log_list else None
         if fit is None:
             step("no fit")
-        fitted = fit.soil if fit is not None else given_soil
+        fitted = _canonical(fit.soil if fit is not None else given_soil)
 
         tmp = Path(tempfile.mkdtemp(prefix=".report-", dir=out_dir.parent if str(out_dir.parent)
                                     else "."))
@@ -361,8 +379,7 @@ def run_report(logs=None, soil=None, rover=None, out_dir="report",
                 crossing += _crossing_limits(fitted, name, g)
             step("slope limits climbing and crossing, Earth and Moon")
 
-            slopes = np.radians(np.arange(0.0, 40.5, 1.0))
-            headings = np.radians(np.arange(0.0, 361.0, 10.0))
+            slopes, headings = np.radians(SLOPES_DEG), np.radians(HEADINGS_DEG)
             tmap = tj.traversability_map(fitted, map_rover, slopes, headings)
             _plots.traversability_map(tmap, tmp / "map.png",
                                       title="binding criterion per slope × heading")

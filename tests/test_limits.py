@@ -136,3 +136,91 @@ def test_moon_versus_earth():
     moon_b = tj.max_slope(SOIL, tj.rovers.ishigami2006("B", gravity=tj.MOON))
     earth_b = tj.max_slope(SOIL, tj.rovers.ishigami2006("B", gravity=tj.EARTH))
     assert float(moon_b.trafficability_slope) > float(earth_b.trafficability_slope)
+
+
+# --------------------------------------------------------------------------
+# Design optimisation, traction efficiency, motor sizing (issue 4, items 4-5).
+# Budget: the three tests below share one compiled slope-and-gradient
+# function (`optimise_design` caches it per rover structure and `nodes`), so
+# they run with nodes=8 and rovers built the same way (same pytree structure,
+# dtypes and weak types: no recompilation).
+
+DESIGN_NODES = 8
+_MOTOR_A = tj.rovers.ishigami2006("A", "A")
+
+
+def _shifted(p):
+    return _MOTOR_A.shift_cg(p["dx"])
+
+
+def _design_slope(rover):
+    """(slope, limit) of `rover` through optimise_design's compiled function (steps=0).
+
+    The same computation as max_slope(...).slope / .limit climbing straight up
+    (mobility, trafficability and tip-over angles), without the operating point.
+    """
+    res = tj.optimise_design(SOIL, lambda p: rover.shift_cg(p["dx"]), {"dx": 0.0}, steps=0,
+                             nodes=DESIGN_NODES)
+    return float(res.slope), res.limit
+
+
+def test_optimise_design_matches_scan():
+    """Adam on the centre-of-mass shift lands on the scan's best dx (Motor-A).
+
+    The slope is a max over dx of a min over wheels (kink at the optimum,
+    where front and rear torques bind together, near dx = 0.03 m).
+    """
+    dxs = np.linspace(-0.02, 0.08, 11)
+    step = dxs[1] - dxs[0]
+    scan = np.array([_design_slope(_MOTOR_A.shift_cg(d))[0] for d in dxs])
+    best = dxs[np.argmax(scan)]
+    res = tj.optimise_design(SOIL, _shifted, {"dx": 0.0}, steps=30, learning_rate=0.005,
+                             nodes=DESIGN_NODES)
+    dx = float(res.params["dx"])
+    assert res.limit == "mobility"
+    assert abs(dx - best) <= step
+    assert float(res.slope) >= scan.max() - 1e-9          # at least as good as the grid
+    assert float(res.slope) > scan[np.argmin(np.abs(dxs))] + math.radians(1.5)  # vs dx = 0
+    assert res.history.shape == (30,) and len(res.params_history) == 31
+
+
+def test_traction_efficiency_best_slip():
+    """best_slip is where d(F_x/s)/ds = 0, against a dense evaluation of wheel_forces."""
+    wheel = _MOTOR_A.wheel
+    load = 80.0
+    te = tj.traction_efficiency(SOIL, wheel, load, nodes=DESIGN_NODES)
+    # 200 states, passed as full arrays like traction_efficiency's default grid:
+    # the compiled kernel is shared (same shapes), a 0.002 step over [0.01, 0.4].
+    dense = np.linspace(0.01, 0.4, 200)
+    f = tj.wheel_forces(SOIL, wheel, np.full(200, load), jnp.asarray(dense), np.zeros(200),
+                        nodes=DESIGN_NODES)
+    eff = np.asarray(f.drawbar_pull) / dense
+    deriv = np.gradient(eff, dense)
+    k = int(np.argmax(eff))
+    assert 0 < k < len(dense) - 1                          # an interior maximum
+    # The derivative changes sign (+ to -) within one dense step of best_slip.
+    cross = np.nonzero((deriv[:-1] > 0) & (deriv[1:] <= 0))[0]
+    assert len(cross) == 1
+    s0 = dense[cross[0]] - (dense[cross[0] + 1] - dense[cross[0]]) * deriv[cross[0]] / (
+        deriv[cross[0] + 1] - deriv[cross[0]])
+    assert float(te.best_slip) == pytest.approx(s0, abs=2e-3)
+    assert float(te.best_effectiveness) == pytest.approx(eff.max(), rel=1e-3)
+    # The returned curve is the same kernel.
+    te_pull = np.interp(dense[::20], np.asarray(te.slip), np.asarray(te.drawbar_pull))
+    assert te_pull == pytest.approx(np.asarray(f.drawbar_pull)[::20], rel=2e-3, abs=1e-2)
+
+
+def test_required_torque_threshold():
+    """At the returned torque limit the target slope is reached (not mobility-limited); at
+    0.95x it is mobility-limited below the target."""
+    target = math.radians(10.0)   # Motor-A (2 N m) stalls at ~6.8 deg; traction ~25 deg
+    torque, status = tj.required_torque(SOIL, _MOTOR_A, target, nodes=DESIGN_NODES)
+    torque = float(torque)
+    assert int(status) == tj.RESULTS.successful
+    assert torque > float(_MOTOR_A.torque_limit)
+    # Python floats keep the rover's weak types: the compiled design function is reused.
+    slope_at, _ = _design_slope(_MOTOR_A.replace(torque_limit=torque))
+    slope_below, limit_below = _design_slope(_MOTOR_A.replace(torque_limit=0.95 * torque))
+    assert slope_at >= target - 1e-6
+    assert limit_below == "mobility"
+    assert slope_below < target - math.radians(0.1)
