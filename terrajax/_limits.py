@@ -482,11 +482,17 @@ class TraversabilityMap(NamedTuple):
         return np.where(ok.all(0), NONE, code[first_bad, np.arange(code.shape[1])])
 
 
+#: Cold starts (slip, body slip angle in rad) tried, in order, where the
+#: warm-started Newton iteration of a map cell fails.
+_FALLBACK_GUESSES = ((0.1, 0.0), (0.3, 0.1), (0.3, -0.1))
+
+
 def _map_cells(soil, rover, slopes, headings, s_max, nodes):
     """Scan over increasing slope, all headings at once, warm-started.
 
     Each row's Newton iteration starts from the previous row's solution
-    (continuation in alpha: 2-4 steps a row). A heading that has lost its
+    (continuation in alpha: 2-4 steps a row), and cells where that fails are
+    retried from a few cold starts. A heading that has lost its
     steady state (trafficability) or tipped stays so at steeper slopes
     (assumed monotone): those cells are not iterated again.
     """
@@ -501,6 +507,17 @@ def _map_cells(soil, rover, slopes, headings, s_max, nodes):
         a = jnp.full((n_h,), alpha, dtype)
         s, b, conv, within = _newton_balance(soil, rover, a, headings, s_max, nodes, guess,
                                              active=alive)
+        # The warm start can fail where the low-slip branch changes character
+        # (the side force jumps at beta = 0): retry those cells from the cold
+        # start before declaring them unsteady.
+        for fallback in _FALLBACK_GUESSES:
+            retry = alive & ~conv
+            start = jnp.broadcast_to(jnp.asarray(fallback, dtype), (n_h, 2))
+            s2, b2, conv2, within2 = _newton_balance(soil, rover, a, headings, s_max, nodes,
+                                                     start, active=retry)
+            use2 = retry & conv2
+            s, b = jnp.where(use2, s2, s), jnp.where(use2, b2, b)
+            conv, within = conv | use2, jnp.where(use2, within2, within)
         loads = wheel_loads(rover, a, headings)
         forces = _rover_forces(soil, rover, loads, s, b, nodes)
         ratio = jnp.max(forces.torque / rover.torque_limit, -1)

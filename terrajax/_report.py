@@ -17,9 +17,11 @@ half-finished in `out_dir`.
 from __future__ import annotations
 
 import base64
+import concurrent.futures as cf
 import html
 import json
 import math
+import multiprocessing
 import shutil
 import tempfile
 import time
@@ -335,13 +337,13 @@ def run_report(logs=None, soil=None, rover=None, out_dir="report",
     from terrajax import _plots
     from terrajax._io import load_soil
 
-    step = _Progress(progress, 9)
+    step = _Progress(progress, 7)
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ReportError(f"--out {out_dir} exists and is not a folder")
     given_soil = load_soil(soil) if soil is not None else None
-    map_rover = (_load_rover(rover) if rover is not None
-                 else tj.rovers.ishigami2006("B", "A"))
+    if rover is not None:
+        _load_rover(rover)  # validate now: nothing may fail half-way
     use_default = not logs and given_soil is None
     log_list = _load_logs(logs, step) if (logs or use_default) else []
     if not log_list:
@@ -366,23 +368,24 @@ def run_report(logs=None, soil=None, rover=None, out_dir="report",
             data = None
             if fit is not None:
                 d = fit.data
-                data = dict(slip=np.asarray(d["slip"]), slip_angle=np.asarray(d["slip_angle"]),
-                            drawbar_pull=np.asarray(d["drawbar_pull"]),
-                            side_force=np.asarray(d["side_force"]))
+                # Only the rows at the plotted load (the lines are for one load).
+                near = np.abs(np.asarray(d["load"]) / load - 1.0) < 0.05
+                data = {k: np.asarray(d[k])[near]
+                        for k in ("slip", "slip_angle", "drawbar_pull", "side_force")}
             _plots.fig5(sweep, tmp / "fig5.png", data=data,
-                        title=f"fitted model at W = {load:.1f} N (lines) and the log (markers)")
+                        title=f"fitted model (lines) and the log's rows (markers) at W = {load:.1f} N")
             step("swept the fitted model (fig5.png)")
 
-            climbing, crossing = [], []
-            for name, g in (("earth", tj.EARTH), ("moon", tj.MOON)):
-                climbing += _climbing_limits(fitted, name, g)
-                crossing += _crossing_limits(fitted, name, g)
-            step("slope limits climbing and crossing, Earth and Moon")
-
-            slopes, headings = np.radians(SLOPES_DEG), np.radians(HEADINGS_DEG)
-            tmap = tj.traversability_map(fitted, map_rover, slopes, headings)
-            _plots.traversability_map(tmap, tmp / "map.png",
-                                      title="binding criterion per slope × heading")
+            ctx = multiprocessing.get_context("spawn")  # never fork a process running XLA
+            with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+                map_job = pool.submit(_map_job, {k: float(v) for k, v in fitted.as_dict().items()},
+                                      rover, str(tmp / "map.png"))
+                climbing, crossing = [], []
+                for name, g in (("earth", tj.EARTH), ("moon", tj.MOON)):
+                    climbing += _climbing_limits(fitted, name, g)
+                    crossing += _crossing_limits(fitted, name, g)
+                step("slope limits climbing and crossing, Earth and Moon")
+                tmap = map_job.result()
             step("traversability map (map.png)")
 
             sensitivity = _sensitivities(fit, fitted) if fit is not None else []
@@ -400,6 +403,23 @@ def run_report(logs=None, soil=None, rover=None, out_dir="report",
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     return results
+
+
+def _map_job(soil_fields: dict, rover_spec, png_path: str):
+    """The traversability map and its PNG, in a separate process.
+
+    The map's solver compiles for ~30 s while the main process compiles the
+    limit solvers: XLA compiles on one core, so two processes use both.
+    """
+    import terrajax as tj
+    from terrajax import _plots
+
+    with jax.enable_x64(True):
+        soil = _canonical(tj.Soil(**soil_fields))
+        rover = _load_rover(rover_spec) if rover_spec is not None else tj.rovers.ishigami2006("B", "A")
+        tmap = tj.traversability_map(soil, rover, np.radians(SLOPES_DEG), np.radians(HEADINGS_DEG))
+        _plots.traversability_map(tmap, png_path, title="binding criterion per slope × heading")
+        return tj.TraversabilityMap(*(np.asarray(x) for x in tmap))
 
 
 def _load_rover(spec):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -160,7 +161,16 @@ from . import _cli_report  # noqa: E402
 _EXTRA_COMMANDS.append(_cli_report.register)
 
 
+#: XLA options for the command-line runs, which are dominated by compilation
+#: (each command compiles its solvers once and runs them briefly): lower LLVM
+#: optimisation cuts compile time by ~30-40 % for ~25 % slower kernels. Used
+#: only when the user has not set XLA_FLAGS; benchmarks never use them.
+FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+
+
 def main(argv: list[str] | None = None) -> int:
+    # Before JAX creates its backend (importing terrajax does not).
+    os.environ.setdefault("XLA_FLAGS", FAST_COMPILE_FLAGS)
     parser = build_parser()
     args = parser.parse_args(argv)
     import jax
