@@ -350,7 +350,7 @@ def _check_domain(name: str, value, ok, rule: str) -> None:
     if np.any(bad):
         idx = np.argwhere(bad)[0] if arr.ndim else ()
         where = f" at index {tuple(int(i) for i in idx)}" if arr.ndim else ""
-        raise ValueError(f"{name} must be {rule}, got {arr[tuple(idx)]!r}{where}")
+        raise ValueError(f"{name} must be {rule}, got {float(arr[tuple(idx)])!r}{where}")
 
 
 def validate_state(soil: Soil, wheel: Wheel, slip, slip_angle, gravity) -> None:

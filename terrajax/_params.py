@@ -39,7 +39,7 @@ def check_finite_array(name: str, value: Any) -> np.ndarray | None:
     bad = ~np.isfinite(arr)
     if bad.any():
         first = arr[bad].flat[0] if arr.ndim else arr
-        raise ValueError(f"{name} must be finite, got {first!r}")
+        raise ValueError(f"{name} must be finite, got {float(first)!r}")
     return arr
 
 
@@ -70,8 +70,8 @@ def _require(name: str, value: Any, ok, rule: str) -> None:
         return
     bad = ~ok(arr)
     if np.any(bad):
-        first = arr[bad].flat[0] if arr.ndim else float(arr)
-        raise ValueError(f"{name} must be {rule}, got {first!r}")
+        first = arr[bad].flat[0] if arr.ndim else arr
+        raise ValueError(f"{name} must be {rule}, got {float(first)!r}")
 
 
 @_pytree_dataclass

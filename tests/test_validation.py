@@ -1,0 +1,85 @@
+"""Bad input gets a clear error naming the bad value, before anything is computed."""
+
+import math
+
+import numpy as np
+import pytest
+
+import terrajax as tj
+
+SOIL = tj.soils.get("ishigami2006-regolith")
+WHEEL = tj.Wheel(radius=0.09, width=0.11)
+
+
+@pytest.mark.parametrize("load, match", [(-5.0, r"load must be > 0 N, got -5\.0"),
+                                         (0.0, "load must be > 0 N"),
+                                         (float("nan"), "load must be finite, got nan"),
+                                         (np.array([10.0, -1.0]), r"got -1\.0 at index \(1,\)")])
+def test_bad_load(load, match):
+    with pytest.raises(ValueError, match=match):
+        tj.wheel_forces(SOIL, WHEEL, load, 0.2, 0.0)
+
+
+@pytest.mark.parametrize("slip", [1.5, -1.01, float("inf")])
+def test_slip_outside_range(slip):
+    with pytest.raises(ValueError, match="slip"):
+        tj.wheel_forces(SOIL, WHEEL, 50.0, slip, 0.0)
+
+
+def test_slip_angle_outside_range():
+    with pytest.raises(ValueError, match="slip_angle must be in"):
+        tj.wheel_forces(SOIL, WHEEL, 50.0, 0.2, math.pi / 2)
+
+
+@pytest.mark.parametrize("phi", [0.0, -0.1, math.pi / 2, 2.0])
+def test_friction_angle_outside_open_interval(phi):
+    with pytest.raises(ValueError, match=r"Soil.phi must be in \(0, pi/2\)"):
+        SOIL.replace(phi=phi)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("n", 0.0, "Soil.n must be > 0"), ("n", -1.0, "Soil.n must be > 0"),
+    ("c", -1.0, "Soil.c must be >= 0"), ("kx0", 0.0, "Soil.kx0 must be > 0"),
+    ("lam", 1.5, "Soil.lam must be in"), ("a1", 0.5, "a0 - \\|a1\\|"),
+    ("kphi", float("nan"), "Soil.kphi must be finite")])
+def test_bad_soil_fields(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        SOIL.replace(**{field: value})
+
+
+def test_negative_stiffness():
+    with pytest.raises(ValueError, match="non-positive pressure-sinkage modulus"):
+        SOIL.replace(kc=-1.0, kphi=-1.0)
+    # kc < 0 is allowed by itself (some published sets), unless kc/b + kphi <= 0.
+    soft = SOIL.replace(kc=-1e5, kphi=5e5)
+    with pytest.raises(ValueError, match=r"kc/Wheel.width \+ Soil.kphi must be > 0"):
+        tj.wheel_forces(soft, tj.Wheel(radius=0.09, width=0.1), 50.0, 0.2, 0.0)
+
+
+@pytest.mark.parametrize("radius, width, match", [(0.0, 0.1, "Wheel.radius must be > 0"),
+                                                  (-0.1, 0.1, "Wheel.radius must be > 0"),
+                                                  (0.1, 0.0, "Wheel.width must be > 0")])
+def test_bad_wheel(radius, width, match):
+    with pytest.raises(ValueError, match=match):
+        tj.Wheel(radius=radius, width=width)
+
+
+def test_sinkage_outside_patch():
+    with pytest.raises(ValueError, match="sinkage must be < wheel radius"):
+        tj.forces_at_sinkage(SOIL, WHEEL, 0.09, 0.2, 0.0)
+    with pytest.raises(ValueError, match="sinkage must be > 0"):
+        tj.forces_at_sinkage(SOIL, WHEEL, 0.0, 0.2, 0.0)
+
+
+def test_unknown_preset_lists_known_ones():
+    with pytest.raises(KeyError, match="wong-dry-sand"):
+        tj.soils.get("moon-dust")
+
+
+def test_soil_toml_unknown_key(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('[soil]\npreset = "ishigami2006-regolith"\ncohesion = 3\n')
+    with pytest.raises(ValueError, match="unknown key 'cohesion'"):
+        tj.load_soil(path)
+    path.write_text('[soil]\npreset = "ishigami2006-regolith"\nphi_deg = 30.0\n')
+    assert tj.load_soil(path).phi == pytest.approx(math.radians(30.0))
