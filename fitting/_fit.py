@@ -508,7 +508,7 @@ def _fit_core(u_starts, scales, base, rows, gravity, cfg: _Config):
         u0 = u_starts[0]
         costs = jnp.full((k,), jnp.nan, u_starts.dtype)
     final = _lm(fun, u0, cfg.max_iter, cfg, cfg.progress)
-    u, r, jac = final.u, final.r, final.jac
+    u, jac = final.u, final.jac
     m = jnp.sum(rows.weight > 0)
     p = u.shape[0]
     a = jac.T @ jac

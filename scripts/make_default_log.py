@@ -9,7 +9,6 @@ seed. It is labelled synthetic in its sidecar and its name.
 Run: PYTHONPATH=. python3 scripts/make_default_log.py
 """
 
-import math
 from pathlib import Path
 
 import jax

@@ -66,17 +66,22 @@ def soil_from_mapping(table: dict[str, Any], where: str = "soil") -> Soil:
     return Soil(**fields)
 
 
-def load_soil(spec: str | Path) -> Soil:
-    """A soil from a preset name or a TOML file path (see module docstring)."""
+def load_preset_or_toml(spec, registry, table: str, from_mapping):
+    """A preset by name, else the `[table]` (or top level) of a TOML file."""
     text = str(spec)
-    if text in soils.names():
-        return soils.get(text)
+    if text in registry.names():
+        return registry.get(text)
     path = Path(text)
     if not path.exists():
-        raise ValueError(f"soil {text!r} is neither a preset ({', '.join(soils.names())}) "
-                         "nor an existing TOML file")
+        raise ValueError(f"{registry.kind} {text!r} is neither a preset "
+                         f"({', '.join(registry.names())}) nor an existing TOML file")
     data = read_toml(path)
-    return soil_from_mapping(data.get("soil", data), where=str(path))
+    return from_mapping(data.get(table, data), where=str(path))
+
+
+def load_soil(spec: str | Path) -> Soil:
+    """A soil from a preset name or a TOML file path (see module docstring)."""
+    return load_preset_or_toml(spec, soils._REGISTRY, "soil", soil_from_mapping)
 
 
 def soil_to_toml(soil: Soil, *, comment: str = "") -> str:

@@ -35,10 +35,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._contact import DEFAULT_NODES
-from ._params import Soil, Wheel, check_finite_array, is_concrete
+from ._params import Soil, Wheel, check_finite_array
 from ._results import RESULTS
 from ._rover import (SLIP_MIN, OperatingPoint, Rover, _is_straight, _newton_balance,
-                     _operating_point, _rover_forces, _tol, _unchecked_replace,
+                     _operating_point, _rover_forces, _tol,
                      bracketed_root, implicit_scalar_root, tipover_slope, wheel_loads)
 from ._sinkage import _wheel_forces_jit
 

@@ -332,7 +332,6 @@ def run_report(logs=None, soil=None, rover=None, out_dir="report",
     Raises:
         ReportError: bad input anywhere (nothing is written to `out_dir`).
     """
-    import fitting
     import terrajax as tj
     from terrajax import _plots
     from terrajax._io import load_soil

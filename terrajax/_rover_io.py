@@ -21,13 +21,11 @@ Unknown keys are an error, never ignored.
 
 from __future__ import annotations
 
-import math
-from pathlib import Path
 
 import numpy as np
 
 from . import rovers
-from ._io import read_toml
+from ._io import load_preset_or_toml
 from ._params import Wheel
 from ._rover import Rover, gravity_from_name
 
@@ -95,15 +93,7 @@ def rover_from_mapping(table: dict, where: str = "rover") -> Rover:
 
 def load_rover(spec) -> Rover:
     """A rover from a preset name (`terrajax.rovers.names()`) or a TOML path."""
-    text = str(spec)
-    if text in rovers.names():
-        return rovers.get(text)
-    path = Path(text)
-    if not path.exists():
-        raise ValueError(f"rover {text!r} is neither a preset ({', '.join(rovers.names())}) "
-                         "nor an existing TOML file")
-    data = read_toml(path)
-    return rover_from_mapping(data.get("rover", data), where=str(path))
+    return load_preset_or_toml(spec, rovers._REGISTRY, "rover", rover_from_mapping)
 
 
 def rover_to_toml(rover: Rover) -> str:

@@ -24,12 +24,12 @@ References:
 
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 import jax.numpy as jnp
 
 from ._params import Wheel
+from ._presets import PresetRegistry
 from ._rover import EARTH, Rover
 
 __all__ = ["ishigami2006", "get", "names", "describe", "ISHIGAMI2006_GEOMETRY"]
@@ -86,25 +86,7 @@ _PRESETS: dict[str, Callable[[], Rover]] = {
 }
 
 
-def names() -> list[str]:
-    """Names accepted by `get`."""
-    return list(_PRESETS)
-
-
-def get(name: str) -> Rover:
-    """The preset rover called `name` (see `names()`).
-
-    Raises:
-        KeyError: naming the unknown preset and listing the known ones.
-    """
-    try:
-        return _PRESETS[name]()
-    except KeyError:
-        raise KeyError(f"unknown rover preset {name!r}; known presets: "
-                       f"{', '.join(_PRESETS)}") from None
-
-
-def describe(name: str) -> str:
-    """One line describing the preset."""
-    get(name)
-    return (_PRESETS[name].__doc__ or "").strip().splitlines()[0]
+_REGISTRY = PresetRegistry("rover", _PRESETS)
+names = _REGISTRY.names
+get = _REGISTRY.get
+describe = _REGISTRY.describe

@@ -25,6 +25,7 @@ import math
 from typing import Callable
 
 from ._params import Soil
+from ._presets import PresetRegistry
 
 __all__ = ["get", "names", "describe"]
 
@@ -88,25 +89,7 @@ _PRESETS: dict[str, Callable[[], Soil]] = {
 }
 
 
-def names() -> list[str]:
-    """Names accepted by `get`, in a stable order."""
-    return list(_PRESETS)
-
-
-def get(name: str) -> Soil:
-    """The preset soil called `name` (see `names()`).
-
-    Raises:
-        KeyError: naming the unknown preset and listing the known ones.
-    """
-    try:
-        return _PRESETS[name]()
-    except KeyError:
-        raise KeyError(f"unknown soil preset {name!r}; known presets: "
-                       f"{', '.join(_PRESETS)}") from None
-
-
-def describe(name: str) -> str:
-    """First line of the preset's docstring: its source."""
-    get(name)
-    return (_PRESETS[name].__doc__ or "").strip().splitlines()[0]
+_REGISTRY = PresetRegistry("soil", _PRESETS)
+names = _REGISTRY.names
+get = _REGISTRY.get
+describe = _REGISTRY.describe
