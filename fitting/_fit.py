@@ -822,6 +822,7 @@ def fit_soil_batch(
     absolute_sigma: bool = False,
     gravity: float = 9.80665,
     nodes: int = tj.DEFAULT_NODES,
+    devices: int | None = 1,
 ) -> list[FitResult]:
     """Fit many logs independently in one compiled, vmapped call.
 
@@ -834,6 +835,9 @@ def fit_soil_batch(
         initial, free, fixed, starts, screen, screen_iter, max_iter, ftol,
         xtol, gtol, rel_floor, absolute_sigma, gravity, nodes: As in
             :func:`fit_soil`, shared by every log.
+        devices: Local devices to split the logs over (`None`: all of them),
+            via `terrajax.shard_leading_axis`; results equal the
+            single-device run. More than one device compiles per call.
 
     Returns:
         One :class:`FitResult` per element of `logs`, in order; each equals
@@ -886,7 +890,14 @@ def fit_soil_batch(
         for i, part in enumerate(parts):
             k_i = float(init.kc) / float(part.width[0]) + float(init.kphi)
             per_log[i, :, k_idx] += math.log(k_i / float(base.kphi))
-    out = _fit_batch_jit(jnp.asarray(per_log), jnp.asarray(scales), base, jrows, gravity, cfg)
+    n_dev = jax.local_device_count() if devices is None else int(devices)
+    if n_dev == 1:
+        out = _fit_batch_jit(jnp.asarray(per_log), jnp.asarray(scales), base, jrows, gravity,
+                             cfg)
+    else:
+        sharded = tj.shard_leading_axis(
+            lambda us, rw: _fit_batch(us, jnp.asarray(scales), base, rw, gravity, cfg), n_dev)
+        out = jax.jit(sharded)(jnp.asarray(per_log), jrows)
     out = jax.tree_util.tree_map(np.asarray, out)
     results = []
     for i in range(rows.slip.shape[0]):

@@ -19,6 +19,7 @@ from ._sweep import Sweep as Sweep
 from ._sweep import sweep as sweep
 from ._distributed import distributed_initialize as distributed_initialize
 from ._distributed import process_slice as process_slice
+from ._distributed import shard_leading_axis as shard_leading_axis
 from ._io import load_soil as load_soil
 from ._io import save_soil as save_soil
 

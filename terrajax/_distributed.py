@@ -11,9 +11,68 @@ with no communication during the sweep (each process writes its own part).
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["distributed_initialize", "process_slice"]
+__all__ = ["distributed_initialize", "process_slice", "local_mesh", "shard_leading_axis"]
+
+
+def local_mesh(num_devices: int, axis: str) -> jax.sharding.Mesh:
+    """1-D mesh named `axis` over the first `num_devices` local devices.
+
+    The axis is `Auto`, not `Explicit` (the default of `jax.make_mesh` in
+    recent JAX), so that `shard_map` may reshard replicated inputs created
+    inside `jit` to its in_specs. Local devices, not `jax.devices()`: under
+    `jax.distributed` each process shards its own work over its own devices
+    (see `process_slice` for splitting a grid over processes).
+
+    Raises:
+        ValueError: `num_devices` is not in [1, local device count].
+    """
+    local = jax.local_devices()
+    if not 1 <= num_devices <= len(local):
+        raise ValueError(f"devices must be in [1, {len(local)}] (local devices), "
+                         f"got {num_devices}")
+    return jax.make_mesh((num_devices,), (axis,), axis_types=(jax.sharding.AxisType.Auto,),
+                         devices=local[:num_devices])
+
+
+def shard_leading_axis(fn, devices: int | None = None):
+    """Split a batched function's leading axis over local devices.
+
+    `fn` must map every argument leaf's leading (batch) axis to every
+    output leaf's leading axis independently (a vmapped function). The
+    wrapper pads the batch to a multiple of the device count by repeating
+    its last element, runs `fn` under `shard_map` (each device its share, no
+    communication) and drops the padding. One device: `fn` itself.
+
+    Args:
+        fn: Batched function of pytrees of arrays.
+        devices: Number of local devices (default: all of them).
+
+    Returns:
+        A function with `fn`'s signature and results.
+    """
+    from jax.sharding import PartitionSpec
+
+    def wrapped(*args):
+        n_dev = jax.local_device_count() if devices is None else int(devices)
+        if n_dev == 1:
+            return fn(*args)
+        n = jax.tree_util.tree_leaves(args)[0].shape[0]
+        pad = (-n) % n_dev
+        if pad:
+            args = jax.tree_util.tree_map(
+                lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), args)
+        spec = PartitionSpec("batch")
+        # check_vma=False: solver loops start from fresh (unvarying) carries,
+        # which the varying-axes check rejects; the shards never communicate.
+        run = jax.shard_map(fn, mesh=local_mesh(n_dev, "batch"),
+                            in_specs=tuple(spec for _ in args), out_specs=spec,
+                            check_vma=False)
+        return jax.tree_util.tree_map(lambda x: x[:n], run(*args))
+
+    return wrapped
 
 
 def distributed_initialize(coordinator_address: str | None = None,

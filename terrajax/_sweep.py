@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._contact import DEFAULT_NODES, _check_domain, validate_state
+from ._distributed import local_mesh
 from ._params import Soil, Wheel
 from ._sinkage import _wheel_forces
 
@@ -57,22 +58,7 @@ _POINTS = jax.sharding.PartitionSpec("points")
 
 
 def _points_mesh(num_devices: int) -> jax.sharding.Mesh:
-    """1-D mesh over the first `num_devices` local devices.
-
-    The axis is `Auto`, not `Explicit` (the default of `jax.make_mesh` in
-    recent JAX): the flat index vector is created replicated inside `jit`,
-    and an Auto axis lets `shard_map` reshard it to its in_specs instead of
-    rejecting it. Local devices, not `jax.devices()`: under
-    `jax.distributed` each process shards its own grid over its own devices
-    (see `terrajax.process_slice` for splitting a grid over processes).
-    """
-    local = jax.local_devices()
-    if not 1 <= num_devices <= len(local):
-        raise ValueError(f"devices must be in [1, {len(local)}] (local devices), "
-                         f"got {num_devices}")
-    return jax.make_mesh((num_devices,), ("points",),
-                         axis_types=(jax.sharding.AxisType.Auto,),
-                         devices=local[:num_devices])
+    return local_mesh(num_devices, "points")
 
 
 def _sweep_flat(soil, wheel, gravity, axes, *, chunk, nodes, num_devices):

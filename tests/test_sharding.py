@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import terrajax as tj
 
@@ -21,6 +22,7 @@ import json
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
+import pytest
 import terrajax as tj
 
 assert jax.local_device_count() == 4, jax.devices()
@@ -78,3 +80,38 @@ def test_process_slice_partitions_an_axis():
     np.testing.assert_array_equal(np.concatenate(parts), values)
     assert sorted(len(p) for p in parts) == [3, 4, 4]
     np.testing.assert_array_equal(tj.process_slice(values), values)  # one process
+
+
+_FIT_SCRIPT = r"""
+import json, warnings
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import pytest
+import fitting, terrajax as tj
+
+warnings.simplefilter("ignore")
+assert jax.local_device_count() == 4
+true = tj.soils.get("ishigami2006-regolith")
+logs = [fitting.synthesize(true, tj.Wheel(0.09, 0.11), [0.1, 0.3, 0.6], np.radians([0.0, 15.0]),
+                           [40.0, 70.0], noise=0.02, seed=k) for k in range(5)]
+kw = dict(initial=true, free=("c", "phi", "kphi", "kx0", "ky0"), fixed={"kc": 0.0},
+          starts=1, max_iter=30, nodes=8)
+one = fitting.fit_soil_batch(logs, devices=1, **kw)
+four = fitting.fit_soil_batch(logs, devices=4, **kw)
+print(json.dumps({"one": [r.values for r in one], "four": [r.values for r in four]}))
+"""
+
+
+@pytest.mark.slow
+def test_batch_fit_sharded_over_4_devices_matches_single_device():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
+               JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
+    p = subprocess.run([sys.executable, "-c", _FIT_SCRIPT], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-4000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert len(out["four"]) == 5          # 5 logs on 4 devices: padding dropped
+    for one, four in zip(out["one"], out["four"]):
+        for name, value in one.items():
+            assert four[name] == pytest.approx(value, rel=1e-9), name
