@@ -63,7 +63,7 @@ def run(quick: bool = False, budget_s: float = 120.0, n_states: int | None = Non
     import jax.numpy as jnp
 
     import terrajax as tj
-    from terrajax._sinkage import _wheel_forces
+    from terrajax.kernels import wheel_forces as _wheel_forces
 
     from .baselines import numpy_wheel_forces, scipy_wheel_forces_pointwise
 

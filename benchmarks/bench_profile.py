@@ -106,7 +106,8 @@ def _phases(n: int, repeats: int, budget_s: float) -> dict:
 
     import terrajax as tj
     from terrajax._contact import contact_integrals
-    from terrajax._sinkage import _wheel_forces, solve_sinkage
+    from terrajax.kernels import wheel_forces as _wheel_forces
+    from terrajax import solve_sinkage
 
     from .bench_contact import states
 
@@ -139,7 +140,7 @@ def run(quick: bool = False, budget_s: float = 60.0) -> dict:
     import jax.numpy as jnp
 
     import terrajax as tj
-    from terrajax._sinkage import _wheel_forces
+    from terrajax.kernels import wheel_forces as _wheel_forces
 
     n = 2 ** 16 if quick else 2 ** 20
     soil, wheel = tj.soils.get("ishigami2006-regolith"), tj.Wheel(0.09, 0.11)

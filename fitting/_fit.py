@@ -42,7 +42,7 @@ import numpy as np
 import optax
 
 import terrajax as tj
-from terrajax._sinkage import _wheel_forces  # the one allowed private import: un-validated kernel
+from terrajax.kernels import wheel_forces as _wheel_forces  # validation-free, traceable
 
 from ._log import WheelLog, residual_scales, select
 

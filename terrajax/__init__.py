@@ -5,6 +5,7 @@ forces at a sinkage, the load-to-sinkage solve (implicitly differentiated),
 batched grid sweeps, rover statics and slope limits.
 """
 
+from . import kernels as kernels
 from . import soils as soils
 from ._contact import DEFAULT_NODES as DEFAULT_NODES
 from ._contact import WheelForces as WheelForces

@@ -375,7 +375,9 @@ def state_is_valid(soil: Soil, wheel: Wheel, slip, slip_angle, gravity):
             & jnp.isfinite(slip) & jnp.isfinite(slip_angle))
 
 
-def _forces_at_sinkage(soil, wheel, sinkage, slip, slip_angle, gravity, nodes):
+def unchecked_forces_at_sinkage(soil, wheel, sinkage, slip, slip_angle, gravity=9.80665,
+                                nodes=DEFAULT_NODES):
+    """`forces_at_sinkage` without host-side validation (traceable)."""
     valid = (state_is_valid(soil, wheel, slip, slip_angle, gravity)
              & (sinkage > 0) & (sinkage < wheel.radius))
     # Evaluate at a harmless sinkage where invalid, then blank the outputs.
@@ -389,7 +391,7 @@ def _forces_at_sinkage(soil, wheel, sinkage, slip, slip_angle, gravity, nodes):
                        num_steps=jnp.zeros(shape, jnp.int32), **out)
 
 
-_forces_at_sinkage_jit = jax.jit(_forces_at_sinkage, static_argnames="nodes")
+_forces_at_sinkage_jit = jax.jit(unchecked_forces_at_sinkage, static_argnames="nodes")
 
 
 def forces_at_sinkage(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle,

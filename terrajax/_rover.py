@@ -33,7 +33,7 @@ import numpy as np
 from ._contact import DEFAULT_NODES, WheelForces
 from ._params import Soil, Wheel, _pytree_dataclass, check_finite_array, is_concrete
 from ._results import RESULTS
-from ._sinkage import _wheel_forces
+from ._sinkage import unchecked_wheel_forces as _wheel_forces
 
 __all__ = ["EARTH", "MOON", "MARS", "Rover", "OperatingPoint", "wheel_loads",
            "operating_point", "flat_load_shares", "gravity_from_name"]

@@ -117,7 +117,9 @@ def solve_sinkage(soil: Soil, wheel: Wheel, load, slip, slip_angle, gravity=9.80
     return jnp.exp(y), status, steps
 
 
-def _wheel_forces(soil, wheel, load, slip, slip_angle, gravity, nodes):
+def unchecked_wheel_forces(soil, wheel, load, slip, slip_angle, gravity=9.80665,
+                           nodes=DEFAULT_NODES):
+    """`wheel_forces` without host-side validation (traceable, never raises)."""
     valid = state_is_valid(soil, wheel, slip, slip_angle, gravity) & (load > 0) & jnp.isfinite(load)
     safe_load = jnp.where(valid, load, 1.0)
     h, status, steps = solve_sinkage(soil, wheel, safe_load, slip, slip_angle, gravity,
@@ -129,7 +131,7 @@ def _wheel_forces(soil, wheel, load, slip, slip_angle, gravity, nodes):
                        **out)
 
 
-_wheel_forces_jit = jax.jit(_wheel_forces, static_argnames="nodes")
+_wheel_forces_jit = jax.jit(unchecked_wheel_forces, static_argnames="nodes")
 
 
 def wheel_forces(soil: Soil, wheel: Wheel, load, slip, slip_angle, gravity=9.80665,

@@ -17,7 +17,7 @@ import numpy as np
 from ._contact import DEFAULT_NODES, _check_domain, validate_state
 from ._distributed import local_mesh
 from ._params import Soil, Wheel
-from ._sinkage import _wheel_forces
+from ._sinkage import unchecked_wheel_forces as _wheel_forces
 
 __all__ = ["Sweep", "sweep"]
 

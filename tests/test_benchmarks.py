@@ -47,7 +47,7 @@ def test_op_census_counts_the_kernel_work():
 
     import terrajax as tj
     from benchmarks.bench_profile import _census
-    from terrajax._sinkage import _wheel_forces
+    from terrajax.kernels import wheel_forces as _wheel_forces
 
     soil, wheel = tj.soils.get("ishigami2006-regolith"), tj.Wheel(0.09, 0.11)
     one = [jnp.asarray(v) for v in (40.0, 0.3, 0.2)]

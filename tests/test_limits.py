@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import terrajax as tj
-from terrajax._sinkage import _wheel_forces
+from terrajax.kernels import wheel_forces as _wheel_forces  # validation-free, traceable
 
 SOIL = tj.soils.get("ishigami2006-regolith")
 NODES = tj.DEFAULT_NODES
