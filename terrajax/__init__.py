@@ -8,12 +8,15 @@ batched grid sweeps, rover statics and slope limits.
 from . import kernels as kernels
 from . import soils as soils
 from ._contact import DEFAULT_NODES as DEFAULT_NODES
+from ._contact import REFERENCE_NODES as REFERENCE_NODES
 from ._contact import WheelForces as WheelForces
 from ._contact import contact_angles as contact_angles
 from ._contact import forces_at_sinkage as forces_at_sinkage
 from ._params import Soil as Soil
 from ._params import Wheel as Wheel
 from ._results import RESULTS as RESULTS
+from ._sinkage import CHUNK_STATES as CHUNK_STATES
+from ._sinkage import residual_tolerance as residual_tolerance
 from ._sinkage import solve_sinkage as solve_sinkage
 from ._sinkage import wheel_forces as wheel_forces
 from ._sweep import Sweep as Sweep

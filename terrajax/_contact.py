@@ -33,15 +33,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._fastmath import fast_log, sin_cos_bounded, sin_versine
 from ._params import Soil, Wheel, check_finite_array, is_concrete
 from ._results import RESULTS
 
-__all__ = ["WheelForces", "forces_at_sinkage", "contact_angles", "DEFAULT_NODES"]
+__all__ = ["WheelForces", "forces_at_sinkage", "contact_angles", "DEFAULT_NODES", "REFERENCE_NODES"]
 
 #: Gauss-Legendre nodes per panel (four panels per patch).
-DEFAULT_NODES = 24
+DEFAULT_NODES = 12
+#: Nodes per panel of the reference-grade level (error <= 1e-10 of the load).
+REFERENCE_NODES = 32
 #: Shear boundary-layer panel width, in e-folding widths of the shear factor.
-LAYER_WIDTHS = 25.0
+LAYER_WIDTHS = 6.0
 
 
 class WheelForces(NamedTuple):
@@ -81,9 +84,9 @@ def _smoothstep_rule(nodes: int) -> tuple[np.ndarray, np.ndarray]:
     u, w = np.polynomial.legendre.leggauss(nodes)
     u = 0.5 * (u + 1.0)
     w = 0.5 * w
-    # Quintic smoothstep: S(u) = 10u^3 - 15u^4 + 6u^5, S' = 30u^2(1-u)^2.
-    s = u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
-    ds = 30.0 * u**2 * (1.0 - u) ** 2
+    # Cubic smoothstep: S(u) = 3u^2 - 2u^3, S' = 6u(1-u).
+    s = u * u * (3.0 - 2.0 * u)
+    ds = 6.0 * u * (1.0 - u)
     return s, w * ds
 
 
@@ -142,79 +145,80 @@ def _kinematics(slip):
     return driving, q, locked, w
 
 
-def _shear_factor(a, w, k, locked):
-    """sign(j) * (1 - exp(-|j|/k)) for j = a * w, smooth at j = 0.
+def _shear_factor(a, scale, locked):
+    """sign(j) (1 - exp(-|j|/k)) for j/k = a * scale, with slope 1 at j = 0.
 
-    Written as (j/k) * (1 - exp(-x))/x with x = |j|/k, using a series for
-    small x, so the derivative at j = 0 is the true 1/k (the sign/abs form
-    gives 0 there, which would zero dF_y/dbeta at beta = 0). For a locked
-    wheel (w infinite) the limit sign(a) is returned.
+    The sign is a constant per branch (no derivative), so d/dj at j = 0 is the
+    true 1/k: the plain sign/abs form gives 0 there, which would zero
+    dF_y/dbeta at beta = 0. `exp` (not `expm1`) suffices: the factor's
+    absolute error stays at rounding, and it is multiplied by a bounded
+    shear strength. For a locked wheel (scale infinite) the limit sign(a)
+    is returned.
     """
-    x = jnp.abs(a) * w / k
-    small = x < 1e-3
-    x_safe = jnp.where(small, 1.0, x)
-    ratio = jnp.where(small, 1.0 - 0.5 * x * (1.0 - x / 3.0 * (1.0 - 0.25 * x)),
-                      -jnp.expm1(-x_safe) / x_safe)
-    return jnp.where(locked, jnp.sign(a), a * w / k * ratio)
+    x = a * scale
+    sgn = jnp.where(x >= 0, 1.0, -1.0).astype(x.dtype)
+    return jnp.where(locked, jnp.sign(a), sgn * (1.0 - jnp.exp(-sgn * x)))
 
 
-def _jx_crossings(theta_f, theta_r, theta_m, q, driving, layer=None, steps: int = 10):
-    """Two extra breakpoints: the zero crossings of j_x when braking.
+def _jx_crossings(theta_f, theta_r, theta_m, q, driving, steps: int = 10):
+    """Inner breakpoints of the rear and front regions (no gradient).
 
     With g(theta) = q (theta_f - theta) - (sin theta_f - sin theta) (j_x up to
-    a positive factor), g' = cos theta - q vanishes at +-theta*, theta* =
-    acos(q). g is monotone on [theta_r, -theta*], [-theta*, theta*] and
-    [theta*, theta_f], and positive on the last; so there is at most one root
-    in each of the first two, found here by safeguarded Newton. Where a root
-    is absent, the midpoint of the rear (first) or front (second) region is
-    returned instead, which is harmless; `layer` (rad), when given, moves the
-    front one to theta_f - layer if that is closer to theta_f, so that a thin
-    shear boundary layer gets a panel of its own.
-    """
-    theta_f, theta_r, theta_m, q, driving = jnp.broadcast_arrays(
-        theta_f, theta_r, theta_m, q, driving)
-    sin_f = jnp.sin(theta_f)
+    a positive factor when braking), g' = cos theta - q vanishes at
+    +-theta*, theta* = acos(q). g is monotone on [theta_r, -theta*],
+    [-theta*, theta*] and [theta*, theta_f], and positive on the last; so
+    there is at most one root in each of the first two, found by safeguarded
+    Newton (polynomial sin/cos: every angle is inside (-pi/2, pi/2)).
 
-    def g(t):
-        return q * (theta_f - t) - (sin_f - jnp.sin(t))
+    Returns (first, front_root, has_front_root): `first` in [theta_r,
+    theta_m] is the rear-region root if there is one, else the region's
+    midpoint; `front_root` the root in [theta_m, theta_f] where
+    `has_front_root`. When both roots fall in the rear region the one nearer
+    theta_m is left to its panel's rule.
+    """
+    # No gradient flows through breakpoints (the integrand is continuous there).
+    theta_f, theta_r, theta_m, q, driving = jax.lax.stop_gradient(
+        jnp.broadcast_arrays(theta_f, theta_r, theta_m, q, driving))
+    sin_f = sin_cos_bounded(theta_f)[0]
+
+    def g_and_slope(t):
+        sin_t, cos_t = sin_cos_bounded(t)
+        return q * (theta_f - t) - (sin_f - sin_t), cos_t - q
 
     theta_star = jnp.arccos(jnp.clip(q, -1.0, 1.0))
 
-    def bracketed_root(lo, hi):
-        # g(lo) < 0 < g(hi) on the interval [-theta*, theta*] (increasing g), or
-        # g(lo) > 0 > g(hi) on [theta_r, -theta*] (decreasing g): normalise.
-        sign = jnp.where(g(hi) > g(lo), 1.0, -1.0)
-        x = 0.5 * (lo + hi)
-
+    def bracketed_root(lo, hi, sign):
+        # sign * g is increasing on [lo, hi], with sign * g(lo) < 0 < sign * g(hi).
         def body(_, carry):
             lo, hi, x = carry
-            fx = sign * g(x)
+            fx, dfx = g_and_slope(x)
+            fx, dfx = sign * fx, sign * dfx
             lo = jnp.where(fx < 0, x, lo)
             hi = jnp.where(fx < 0, hi, x)
-            dfx = sign * (jnp.cos(x) - q)
             newton = x - fx / jnp.where(dfx > 0, dfx, 1.0)
             inside = (dfx > 0) & (newton >= lo) & (newton <= hi)
             return lo, hi, jnp.where(inside, newton, 0.5 * (lo + hi))
 
-        return jax.lax.fori_loop(0, steps, body, (lo, hi, x))[2]
+        return jax.lax.fori_loop(0, steps, body, (lo, hi, 0.5 * (lo + hi)))[2]
 
     braking = ~driving
-    # Root in [-theta*, theta*] (exists only if theta_f > theta*).
+    # Root in [-theta*, theta*], where g increases (exists only if theta_f > theta*).
     lo_a = jnp.maximum(-theta_star, theta_r)
     hi_a = jnp.minimum(theta_star, theta_f)
-    has_a = braking & (theta_f > theta_star) & (g(lo_a) < 0)
-    root_a = bracketed_root(lo_a, hi_a)
-    # Root in [theta_r, -theta*].
+    has_a = braking & (theta_f > theta_star) & (g_and_slope(lo_a)[0] < 0)
+    root_a = bracketed_root(lo_a, hi_a, 1.0)
+    # Root in [theta_r, -theta*], where g decreases.
     hi_b = -theta_star
-    has_b = braking & (theta_r < hi_b) & (g(theta_r) > 0) & (g(hi_b) < 0)
-    root_b = bracketed_root(theta_r, hi_b)
-    first = jnp.where(has_b, root_b, 0.5 * (theta_r + theta_m))
-    front_fill = 0.5 * (theta_m + theta_f)
-    if layer is not None:
-        # Shear boundary layer at theta_f (thin when braking hard): cut it off.
-        front_fill = jnp.maximum(front_fill, theta_f - layer)
-    second = jnp.where(has_a, root_a, front_fill)
-    return jax.lax.stop_gradient(first), jax.lax.stop_gradient(second)
+    has_b = (braking & (theta_r < hi_b) & (g_and_slope(theta_r)[0] > 0)
+             & (g_and_slope(hi_b)[0] < 0))
+    root_b = bracketed_root(theta_r, hi_b, -1.0)
+    # theta_m > 0 > -theta* >= root_b: root_b is always a rear-region root.
+    rear_a = has_a & (root_a < theta_m)
+    span = theta_m - theta_r
+    cut_b = jnp.where(has_b, root_b, theta_r + span / 3.0)
+    cut_a = jnp.where(rear_a, root_a, theta_r + span * (2.0 / 3.0))
+    rear_cuts = (jnp.minimum(cut_a, cut_b), jnp.maximum(cut_a, cut_b))
+    return jax.lax.stop_gradient((rear_cuts, root_a, has_a & ~rear_a))
 
 
 # --------------------------------------------------------------------------
@@ -229,13 +233,26 @@ def _bulldozing_coefficients(phi):
     return d1, d2
 
 
+def _safe_log(x, floor):
+    """log(x) for x > 0 with a finite value and zero gradient elsewhere."""
+    positive = x > floor
+    return positive, fast_log(jnp.where(positive, x, 1.0))
+
+
 def contact_integrals(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, gravity,
                       *, nodes: int = DEFAULT_NODES, normal_only: bool = False):
     """The force integrals of SPEC §5 at a sinkage (elementwise, no validation).
 
+    The patch [theta_r, theta_f] is cut into two rear panels [theta_r,
+    first], [first, theta_m] and two front panels [theta_m, second],
+    [second, theta_f] (see `_jx_crossings`); every panel gets `nodes`
+    Gauss-Legendre points after the quintic smoothstep substitution. Rear
+    panels evaluate the stress law at the equivalent angle, front panels at
+    the angle itself.
+
     Args:
         soil, wheel: Parameters; fields broadcast with the states.
-        sinkage: h, m.
+        sinkage: h, m, in (0, radius).
         slip: s in [-1, 1].
         slip_angle: beta, rad.
         gravity: m/s^2.
@@ -248,6 +265,9 @@ def contact_integrals(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, gravi
     """
     r, b = wheel.radius, wheel.width
     theta_f, theta_r, theta_m = contact_angles(soil, wheel, sinkage, slip)
+    ratio = sinkage / r
+    cos_f = 1.0 - ratio
+    sin_f = jnp.sqrt(ratio * (2.0 - ratio))
     driving, q, locked, w = _kinematics(slip)
     # |beta| with derivative 0 at beta = 0 (jnp.abs has +1 there): every force
     # but F_y is even in beta, so its derivative at beta = 0 is exactly 0.
@@ -255,83 +275,112 @@ def contact_integrals(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, gravi
     abs_beta = jnp.where(nonzero, jnp.abs(jnp.where(nonzero, slip_angle, 1.0)), 0.0)
     k_x = soil.kx0 + soil.kx1 * abs_beta
     k_y = soil.ky0 + soil.ky1 * abs_beta
+    tan_beta = jnp.tan(slip_angle)
+    kappa = jnp.where(driving, 1.0 - slip, w)
     # Near theta_f, |j_x| ~ r (theta_f - theta) |1 - kappa cos theta_f| and
     # |j_y| ~ r kappa (theta_f - theta) |tan beta|: the shear factors saturate
     # within a few of these e-folding widths (very thin near a locked wheel).
-    kappa_cos = jnp.where(driving, 1.0 - (1.0 - slip) * jnp.cos(theta_f),
-                          (q - jnp.cos(theta_f)) * w)
-    rate = r * jnp.maximum(jnp.abs(kappa_cos),
-                           jnp.where(driving, 1.0 - slip, w) * jnp.abs(jnp.tan(slip_angle))
-                           * k_x / k_y)
-    layer = LAYER_WIDTHS * k_x / jnp.maximum(rate, 1e-30)
-    first, second = _jx_crossings(theta_f, theta_r, theta_m, q, driving, layer)
+    kappa_cos = jnp.where(driving, 1.0 - (1.0 - slip) * cos_f, (q - cos_f) * w)
+    rate = r * jnp.maximum(jnp.abs(kappa_cos), kappa * jnp.abs(tan_beta) * k_x / k_y)
+    rear_cuts, front_root, has_front_root = _jx_crossings(theta_f, theta_r, theta_m, q, driving)
+    # Front cuts, as offsets from theta_f: one at a few e-folding widths of the
+    # shear layer, one at the j_x crossing or else geometrically between the
+    # layer cut and theta_m, so panel widths grow by a bounded ratio.
+    span = theta_f - theta_m
+    layer_cut = jnp.clip(LAYER_WIDTHS * k_x / jnp.maximum(rate, 1e-30), 1e-3 * span, 0.25 * span)
+    ratio = (span / layer_cut) ** (1.0 / 3.0)
+    g1, g2 = layer_cut * ratio, layer_cut * ratio * ratio
+    root_cut = theta_f - front_root
+    # Replace the geometric cut nearest the root by the root.
+    use1 = has_front_root & (jnp.abs(jnp.log(root_cut / g1)) < jnp.abs(jnp.log(root_cut / g2)))
+    use2 = has_front_root & ~use1
+    g1 = jnp.where(use1, root_cut, g1)
+    g2 = jnp.where(use2, root_cut, g2)
+    # Offsets from theta_f, decreasing: the front panels' inner edges.
+    cuts = jax.lax.stop_gradient(
+        -jnp.sort(-jnp.stack(jnp.broadcast_arrays(layer_cut, g1, g2), -1), -1))
 
     dtype = jnp.result_type(theta_f)
     s_nodes, s_weights = (jnp.asarray(a, dtype) for a in _smoothstep_rule(nodes))
-    breaks = jnp.sort(jnp.stack(jnp.broadcast_arrays(theta_r, first, theta_m, second,
-                                                     theta_f), axis=-1), axis=-1)
-    lo = breaks[..., :-1, None]
-    hi = breaks[..., 1:, None]
-    width = hi - lo
-    theta = lo + width * s_nodes                      # (..., 4, nodes)
-    weight = width * s_weights
 
-    def node(x):  # a per-state value against the node axes
+    def col(x):  # a per-state value against the (panel, node) axes
         return jnp.asarray(x)[..., None, None]
 
-    tf, tr, tm = node(theta_f), node(theta_r), node(theta_m)
-    cos_f, sin_f = jnp.cos(tf), jnp.sin(tf)
-    # Angles are handled as offsets from theta_f, computed without cancellation
-    # (the last panel ends exactly at theta_f), and the trigonometric
-    # differences as cos(tf - d) - cos(tf) = sin(tf) sin(d) - 2 cos(tf) sin^2(d/2):
-    # at small sinkage, cos(theta) - cos(theta_f) is tiny and the plain
-    # difference loses most digits in float32.
-    arc = (tf - hi) + width * (1.0 - s_nodes)          # theta_f - theta >= 0
+    # Panels as arc = theta_f - theta = start - width * S(u), and (rear only)
+    # the stress law's offset theta_f - theta_e = (theta - theta_r) (theta_f -
+    # theta_m) / (theta_m - theta_r) = eq_start + eq_width * S(u).
+    rear = jnp.stack(jnp.broadcast_arrays(theta_r, *rear_cuts, theta_m), axis=-1)
+    rear = rear[..., None]
+    start_r, width_r = col(theta_f) - rear[..., :-1, :], rear[..., 1:, :] - rear[..., :-1, :]
+    ratio_eq = col((theta_f - theta_m) / (theta_m - theta_r))
+    eq_start, eq_width = (rear[..., :-1, :] - col(theta_r)) * ratio_eq, width_r * ratio_eq
+    front = jnp.concatenate([col(span), cuts[..., None], jnp.zeros_like(col(span))], axis=-2)
+    start_f, width_f = front[..., :-1, :], front[..., :-1, :] - front[..., 1:, :]
 
-    def rotated(d):  # cos(tf - d) - cos(tf), sin(tf) - sin(tf - d) for d >= 0
-        sin_d = jnp.sin(d)
-        half = jnp.sin(0.5 * d)
-        versine = 2.0 * half * half                    # 1 - cos d
-        return sin_f * sin_d - cos_f * versine, sin_f * versine + cos_f * sin_d
-
-    cos_diff, chord = rotated(arc)
-    cos_t, sin_t = cos_f + cos_diff, sin_f - chord
-
-    # Normal stress: the front law, at the equivalent angle in the rear region,
-    # theta_f - theta_eq = (theta - theta_r) (theta_f - theta_m)/(theta_m - theta_r).
-    rear = theta < tm
-    from_exit = (lo - tr) + width * s_nodes            # theta - theta_r >= 0
-    arc_eq = jnp.where(rear, from_exit * (tf - tm) / (tm - tr), arc)
-    depth_eq = node(r) * rotated(arc_eq)[0]
-    positive = depth_eq > 0
-    depth_safe = jnp.where(positive, depth_eq, 1.0)
-    modulus = node(soil.kc / b + soil.kphi)
-    sigma = jnp.where(positive, modulus * jnp.exp(node(soil.n) * jnp.log(depth_safe)), 0.0)
-
-    # Shear stress (Janosi-Hanamoto, odd in j).
-    k_x = node(k_x)
-    s_n = node(slip)
-    a_x = node(r) * jnp.where(node(driving), arc - (1.0 - s_n) * chord, node(q) * arc - chord)
-    shear_strength = node(soil.c) + sigma * node(jnp.tan(soil.phi))
-    tau_x = shear_strength * _shear_factor(a_x, node(w), k_x, node(locked))
-
+    sf, cf, rn = col(sin_f), col(cos_f), col(r)
+    log_modulus = col(jnp.log(soil.kc / b + soil.kphi))
+    n_exp = col(soil.n)
+    floor = jnp.finfo(dtype).tiny
+    tan_phi, cohesion = col(jnp.tan(soil.phi)), col(soil.c)
+    drive, q_c, creep = col(driving), col(q), col(1.0 - slip)
+    scale_x, locked_c = col(w / k_x), col(locked)
     rb = r * b
-    normal_force = rb * jnp.sum(weight * (tau_x * sin_t + sigma * cos_t), axis=(-2, -1))
+    rb_c = col(rb)
+    if not normal_only:
+        d1, d2 = _bulldozing_coefficients(soil.phi)
+        scale_y = col(w / k_y)
+        shear_y = col(r * jnp.where(driving, 1.0 - slip, 1.0) * tan_beta)
+        bull_c, bull_g = col(d1 * soil.c), col(0.5 * d1 * d2 * soil.rho * gravity)
+        sign_beta = col(jnp.sign(slip_angle))
+
+    def stress(sin_d, vers):
+        """sigma where theta_f - theta_e has sine `sin_d` and versine `vers`."""
+        positive, log_depth = _safe_log(rn * (sf * sin_d - cf * vers), floor)
+        return jnp.where(positive, jnp.exp(log_modulus + n_exp * log_depth), 0.0)
+
+    def panel_sums(arc, sin_d, vers, sigma, weight):
+        """The integrands of SPEC §5 at one node of every panel, summed over panels."""
+        cos_diff = sf * sin_d - cf * vers         # cos(theta) - cos(theta_f)
+        chord = sf * vers + cf * sin_d            # sin(theta_f) - sin(theta)
+        cos_t, sin_t = cf + cos_diff, sf - chord
+        # Janosi-Hanamoto, odd in j: j_x = r (arc - kappa chord), written as
+        # w r (q arc - chord) when braking so that the locked wheel is finite.
+        a_x = rn * jnp.where(drive, arc - creep * chord, q_c * arc - chord)
+        strength = cohesion + sigma * tan_phi
+        tau_x = strength * _shear_factor(a_x, scale_x, locked_c)
+        out = {"normal_force": jnp.sum(weight * (tau_x * sin_t + sigma * cos_t), axis=(-2, -1))}
+        if normal_only:
+            return out
+        out["drawbar_pull"] = jnp.sum(weight * (tau_x * cos_t - sigma * sin_t), axis=(-2, -1))
+        out["torque"] = jnp.sum(weight * tau_x, axis=(-2, -1))
+        tau_y = strength * _shear_factor(shear_y * arc, scale_y, locked_c)
+        depth = rn * cos_diff                     # geometric depth h(theta)
+        bulldozing = depth * (bull_c + bull_g * depth)
+        lateral = rb_c * tau_y + sign_beta * bulldozing * (rn - depth * cos_t)
+        out["side_force"] = jnp.sum(weight * lateral, axis=(-2, -1))
+        return out
+
+    def node_step(acc, rule):
+        u, wt = rule
+        arc_r = start_r - width_r * u
+        sin_r, vers_r = sin_versine(arc_r)
+        sigma_r = stress(*sin_versine(eq_start + eq_width * u))
+        rear_sums = panel_sums(arc_r, sin_r, vers_r, sigma_r, width_r * wt)
+        arc_f = start_f - width_f * u
+        sin_f_, vers_f = sin_versine(arc_f)
+        front_sums = panel_sums(arc_f, sin_f_, vers_f, stress(sin_f_, vers_f), width_f * wt)
+        return {k: acc[k] + rear_sums[k] + front_sums[k] for k in acc}, None
+
+    keys = ("normal_force",) if normal_only else (
+        "normal_force", "drawbar_pull", "torque", "side_force")
+    zero = jnp.zeros(jnp.shape(theta_f * start_f[..., 0, 0] * tan_beta * w), dtype)
+    sums, _ = node_step({k: zero for k in keys}, (s_nodes, s_weights))
+    normal_force = rb * sums["normal_force"]
     if normal_only:
         return {"normal_force": normal_force}
-
-    drawbar_pull = rb * jnp.sum(weight * (tau_x * cos_t - sigma * sin_t), axis=(-2, -1))
-    torque = r * rb * jnp.sum(weight * tau_x, axis=(-2, -1))
-
-    k_y = node(k_y)
-    a_y = node(r) * jnp.where(node(driving), 1.0 - s_n, 1.0) * arc * node(jnp.tan(slip_angle))
-    tau_y = shear_strength * _shear_factor(a_y, node(w), k_y, node(locked))
-    d1, d2 = _bulldozing_coefficients(soil.phi)
-    depth = node(r) * cos_diff                        # geometric depth h(theta)
-    bulldozing = node(d1) * (node(soil.c) * depth
-                             + 0.5 * node(d2 * soil.rho * gravity) * depth**2)
-    lateral = node(rb) * tau_y + node(jnp.sign(slip_angle)) * bulldozing * (node(r) - depth * cos_t)
-    side_force = jnp.sum(weight * lateral, axis=(-2, -1))
+    drawbar_pull = rb * sums["drawbar_pull"]
+    torque = r * rb * sums["torque"]
+    side_force = sums["side_force"]
 
     return {"drawbar_pull": drawbar_pull, "side_force": side_force,
             "normal_force": normal_force, "torque": torque,

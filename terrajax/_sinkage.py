@@ -1,16 +1,27 @@
 """Sinkage from load: solve F_z(h) = W, differentiated implicitly.
 
-The solve is Newton's method on y = log h with residual log F_z(e^y) - log W,
-which is close to linear in y (F_z grows like h^(n + 1/2)), started from
-Bekker's closed form for a rigid wheel (front region only). It runs as a
-`jax.lax.custom_root`, so derivatives with respect to the load, slip, slip
-angle, soil and wheel come from the implicit function theorem at the root,
-dh/dp = -(dF_z/dp)/(dF_z/dh), not from unrolling the iterations.
+The solve is Newton's method on y = log h with the residual
+log F_z(e^y) - log W, which is close to linear in y (F_z grows like
+h^(n + 1/2)), started from Bekker's closed form for a rigid wheel (front
+region only); it typically takes 3 steps. (A coarse-quadrature first phase
+was measured: no faster, and a second compiled residual.) Every step is
+safeguarded by a bracket [lo, hi]
+updated from the evaluated signs (F_z is continuous, F_z(0) = 0): a step
+that leaves the bracket, or meets a non-positive slope, bisects instead. The
+physical root is the first crossing F_z = W as the wheel sinks from the
+surface; with lo starting at the surface, the safeguarded iteration stays
+in the bracket that contains it whenever F_z < W below the start.
 
-Failure is reported, never hidden: a load above what the wheel carries at
-h -> r gives `RESULTS.load_exceeds_capacity` (the values then belong to the
-deepest sinkage tried), a Newton budget exhausted gives
-`RESULTS.max_steps_reached`.
+The result is re-attached with `jax.lax.custom_root`, so derivatives with
+respect to the load, slip, slip angle, soil and wheel come from the implicit
+function theorem at the root, dh/dp = -(dF_z/dp)/(dF_z/dh), not from
+unrolling the iterations.
+
+Status is checked on the residual: `successful` means |F_z(h) - W| <= rtol W
+at the returned h (rtol per level, `residual_tolerance`), evaluated by the
+same quadrature as the forces. A load above what the wheel carries at
+h -> r gives `RESULTS.load_exceeds_capacity`; a budget exhausted without
+meeting the residual gives `RESULTS.max_steps_reached`.
 
 References:
     M. G. Bekker, "Introduction to Terrain-Vehicle Systems", 1969 (rigid
@@ -19,21 +30,37 @@ References:
 
 from __future__ import annotations
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._contact import (DEFAULT_NODES, WheelForces, _check_domain, contact_integrals,
-                       state_is_valid, validate_state)
+from ._contact import (DEFAULT_NODES, REFERENCE_NODES, WheelForces, _check_domain,
+                       contact_integrals, state_is_valid, validate_state)
 from ._params import Soil, Wheel, is_concrete
 from ._results import RESULTS
 
-__all__ = ["wheel_forces", "solve_sinkage"]
+__all__ = ["wheel_forces", "solve_sinkage", "residual_tolerance", "CHUNK_STATES"]
 
 #: Deepest sinkage the solve may use, as a fraction of the radius.
 MAX_SINKAGE_RATIO = 1.0 - 1e-6
-MAX_STEPS = 40
+#: Shallowest: the bracket's lower end (F_z is below any load there).
+MIN_SINKAGE_RATIO = 1e-12
+MAX_STEPS = 24
+#: States per block of a large batch: the kernel maps over blocks so that its
+#: (state x node) temporaries stay in cache (measured in benchmarks/).
+CHUNK_STATES = 2048
+
+
+def residual_tolerance(dtype, nodes: int = DEFAULT_NODES) -> float:
+    """Relative residual |F_z - W|/W that a successful solve meets.
+
+    float64: 1e-9 at the default level, 1e-12 at the reference grade
+    (nodes >= REFERENCE_NODES); float32: 2e-5, a few hundred ulp of the
+    quadrature sums.
+    """
+    if jnp.dtype(dtype) != jnp.float64:
+        return 2e-5
+    return 1e-12 if nodes >= REFERENCE_NODES else 1e-9
 
 
 def _bekker_start(soil, wheel, load):
@@ -45,58 +72,77 @@ def _bekker_start(soil, wheel, load):
     return jnp.clip(h0, 1e-9 * wheel.radius, 0.9 * wheel.radius)
 
 
-def _newton(f, y0, y_max, tol):
-    """Damped Newton on f(y) = 0 with y <= y_max; returns (y, status, steps).
+def _safeguarded_newton(f, y0, y_lo, y_hi, step_tol, max_steps):
+    """Newton on f(y) = 0, f increasing through its first root in [y_lo, y_hi].
 
-    Newton converges quadratically here (log F_z is nearly linear in log h),
-    so a step of size d leaves an error of order d^2: the loop stops after
-    applying a step below sqrt(tol) instead of spending one more evaluation
-    to confirm it.
+    Keeps a bracket [lo, hi] with f(lo) < 0 <= f(hi) (hi = y_hi until an
+    evaluation shows f >= 0). A Newton step that leaves the bracket, or a
+    non-positive slope, is replaced by bisection (or by a step of +1 in y
+    while hi is still the unverified upper end). Stops once a step below
+    `step_tol` has been applied (quadratic convergence leaves ~step^2).
+
+    Returns:
+        (y, converged, pinned, steps): pinned means y reached y_hi with f < 0.
     """
-    stop = jnp.sqrt(tol)
 
     def step(carry):
-        y, k, done, _ = carry
+        y, lo, hi, hi_known, k, done, pinned = carry
         value, slope = jax.jvp(f, (y,), (jnp.ones_like(y),))
-        slope_safe = jnp.where(slope > 0, slope, 1.0)
-        dy = jnp.clip(-value / slope_safe, -1.0, 1.0)
-        y_new = jnp.where(done, y, jnp.minimum(y + dy, y_max))
-        # A state pinned at y_max with F_z still below the load cannot converge.
-        pinned = (y >= y_max) & (value < 0)
-        now_done = (jnp.abs(dy) < stop * jnp.maximum(1.0, jnp.abs(y))) | pinned
-        return y_new, k + jnp.where(done, 0, 1), done | now_done, jnp.where(done, _, pinned)
+        below = value < 0
+        lo = jnp.where(below, jnp.maximum(lo, y), lo)
+        hi_known = hi_known | ~below
+        hi = jnp.where(below, hi, jnp.minimum(hi, y))
+        newton = y - value / jnp.where(slope > 0, slope, 1.0)
+        fallback = jnp.where(hi_known, 0.5 * (lo + hi), jnp.minimum(y + 1.0, hi))
+        ok = (slope > 0) & (newton >= lo) & (newton <= hi) & jnp.isfinite(newton)
+        y_new = jnp.where(ok, newton, fallback)
+        now_pinned = below & (y >= y_hi)
+        small = ok & (jnp.abs(y_new - y) < step_tol)
+        y_new = jnp.where(done | now_pinned, y, y_new)
+        return (y_new, lo, hi, hi_known, k + jnp.where(done, 0, 1),
+                done | small | now_pinned, pinned | (now_pinned & ~done))
 
     def keep_going(carry):
-        _, k, done, _ = carry
-        return jnp.any(~done) & (jnp.max(k) < MAX_STEPS)
+        return jnp.any(~carry[5]) & (jnp.max(carry[4]) < max_steps)
 
-    init = (y0, jnp.zeros(y0.shape, jnp.int32), jnp.zeros(y0.shape, bool),
-            jnp.zeros(y0.shape, bool))
-    y, k, done, pinned = jax.lax.while_loop(keep_going, step, init)
-    status = jnp.where(pinned, RESULTS.load_exceeds_capacity,
-                       jnp.where(done, RESULTS.successful, RESULTS.max_steps_reached))
-    return y, status.astype(jnp.int32), k
+    false = jnp.zeros(y0.shape, bool)
+    init = (y0, jnp.broadcast_to(y_lo, y0.shape), jnp.broadcast_to(y_hi, y0.shape), false,
+            jnp.zeros(y0.shape, jnp.int32), false, false)
+    y, _, _, _, k, done, pinned = jax.lax.while_loop(keep_going, step, init)
+    return y, done & ~pinned, pinned, k
 
 
 def solve_sinkage(soil: Soil, wheel: Wheel, load, slip, slip_angle, gravity=9.80665,
                   *, nodes: int = DEFAULT_NODES):
     """Sinkage h (m) carrying `load`, with status; elementwise, no validation.
 
+    Args:
+        soil, wheel: Parameters (fields broadcast with the states).
+        load: W, N (> 0).
+        slip: s in [-1, 1].
+        slip_angle: beta, rad.
+        gravity: m/s^2.
+        nodes: Gauss-Legendre nodes per panel of the final quadrature.
+
     Returns:
-        (sinkage, status, num_steps): arrays of the broadcast state shape.
+        (sinkage, status, num_steps): arrays of the broadcast state shape;
+        status is `load_exceeds_capacity` or `max_steps_reached` where the
+        solve failed, else `successful` pending the residual check that
+        `wheel_forces` makes with the final forces.
     """
     dtype = jnp.result_type(load, slip, slip_angle, wheel.radius, soil.n)
-    tol = 1e-13 if dtype == jnp.float64 else 2e-6
     log_load = jnp.log(load)
     y_max = jnp.log(MAX_SINKAGE_RATIO * wheel.radius)
+    y_min = jnp.log(MIN_SINKAGE_RATIO * wheel.radius)
+    tiny = jnp.finfo(dtype).tiny
 
-    def make_residual(params):
+    def make_residual(params, quad_nodes):
         soil_, wheel_, log_load_, slip_, slip_angle_, gravity_ = params
 
         def residual(y):
             fz = contact_integrals(soil_, wheel_, jnp.exp(y), slip_, slip_angle_, gravity_,
-                                   nodes=nodes, normal_only=True)["normal_force"]
-            return jnp.log(jnp.maximum(fz, jnp.finfo(dtype).tiny)) - log_load_
+                                   nodes=quad_nodes, normal_only=True)["normal_force"]
+            return jnp.log(jnp.maximum(fz, tiny)) - log_load_
 
         return residual
 
@@ -106,32 +152,84 @@ def solve_sinkage(soil: Soil, wheel: Wheel, load, slip, slip_angle, gravity=9.80
     # The iterations see no tangents (stop_gradient); custom_root below attaches
     # the implicit derivative at the root.
     fixed = jax.lax.stop_gradient(params)
-    y0 = jax.lax.stop_gradient(y0)
-    y_star, status, steps = _newton(make_residual(fixed), y0, y_max, tol)
+    y0, y_lo, y_hi = jax.lax.stop_gradient((y0, y_min.astype(dtype), y_max.astype(dtype)))
+    # A step d leaves an error of order d^2 (quadratic convergence).
+    step_tol = np.sqrt(residual_tolerance(dtype, nodes)) * 0.5
+    y_star, converged, pinned, steps = _safeguarded_newton(
+        make_residual(fixed, nodes), y0, y_lo, y_hi, step_tol, MAX_STEPS)
+    status = jnp.where(pinned, RESULTS.load_exceeds_capacity,
+                       jnp.where(converged, RESULTS.successful, RESULTS.max_steps_reached))
 
     def tangent_solve(g, rhs):  # the Jacobian is diagonal: one state, one sinkage
         return rhs / g(jnp.ones_like(rhs))
 
-    y = jax.lax.custom_root(make_residual(params), y_star, lambda f, guess: guess,
+    y = jax.lax.custom_root(make_residual(params, nodes), y_star, lambda f, guess: guess,
                             tangent_solve)
-    return jnp.exp(y), status, steps
+    return jnp.exp(y), status.astype(jnp.int32), steps
 
 
-def unchecked_wheel_forces(soil, wheel, load, slip, slip_angle, gravity=9.80665,
-                           nodes=DEFAULT_NODES):
-    """`wheel_forces` without host-side validation (traceable, never raises)."""
+def _blocked(fn, arrays, statics, chunk):
+    """fn over the broadcast state arrays, mapped over blocks of `chunk` states.
+
+    `arrays` is a pytree whose leaves broadcast together (scalars stay scalars
+    and are closed over); outputs must be per-state arrays of that shape.
+    """
+    leaves, tree = jax.tree_util.tree_flatten(arrays)
+    shape = jnp.broadcast_shapes(*(jnp.shape(x) for x in leaves))
+    size = int(np.prod(shape)) if shape else 1
+    if size <= chunk:
+        return fn(tree.unflatten(leaves), *statics)
+    blocks = -(-size // chunk)
+    pad = blocks * chunk - size
+    is_state = [jnp.ndim(x) > 0 for x in leaves]
+
+    def split(x):
+        flat = jnp.broadcast_to(x, shape).reshape(-1)
+        # Pad with the last state (in-domain), never with zeros.
+        flat = jnp.concatenate([flat, jnp.broadcast_to(flat[-1], (pad,))]) if pad else flat
+        return flat.reshape(blocks, chunk)
+
+    mapped = [split(x) for x, st in zip(leaves, is_state) if st]
+
+    def one(block):
+        it = iter(block)
+        full = [next(it) if st else x for x, st in zip(leaves, is_state)]
+        return fn(tree.unflatten(full), *statics)
+
+    out = jax.lax.map(one, mapped)
+    return jax.tree_util.tree_map(lambda x: x.reshape(-1)[:size].reshape(shape), out)
+
+
+def _wheel_forces_block(args, nodes):
+    soil, wheel, load, slip, slip_angle, gravity = args
     valid = state_is_valid(soil, wheel, slip, slip_angle, gravity) & (load > 0) & jnp.isfinite(load)
     safe_load = jnp.where(valid, load, 1.0)
     h, status, steps = solve_sinkage(soil, wheel, safe_load, slip, slip_angle, gravity,
                                      nodes=nodes)
     out = contact_integrals(soil, wheel, h, slip, slip_angle, gravity, nodes=nodes)
+    # The contract of `successful`, checked on the residual at the returned h.
+    rtol = residual_tolerance(jnp.result_type(h), nodes)
+    meets = jnp.abs(out["normal_force"] - safe_load) <= rtol * safe_load
+    status = jnp.where((status == RESULTS.successful) & ~meets, RESULTS.max_steps_reached, status)
     out = {k: jnp.where(valid, v, jnp.nan) for k, v in out.items()}
     status = jnp.where(valid, status, RESULTS.invalid_input).astype(jnp.int32)
-    return WheelForces(sinkage=jnp.where(valid, h, jnp.nan), status=status, num_steps=steps,
-                       **out)
+    shape = jnp.shape(status)
+    return WheelForces(sinkage=jnp.where(valid, h, jnp.nan), status=status,
+                       num_steps=jnp.broadcast_to(steps, shape),
+                       **{k: jnp.broadcast_to(v, shape) for k, v in out.items()})
 
 
-_wheel_forces_jit = jax.jit(unchecked_wheel_forces, static_argnames="nodes")
+def unchecked_wheel_forces(soil, wheel, load, slip, slip_angle, gravity=9.80665,
+                           nodes=DEFAULT_NODES, *, chunk: int = CHUNK_STATES):
+    """`wheel_forces` without host-side validation (traceable, never raises).
+
+    Batches larger than `chunk` states are mapped over blocks of that size.
+    """
+    return _blocked(_wheel_forces_block, (soil, wheel, load, slip, slip_angle, gravity),
+                    (nodes,), chunk)
+
+
+_wheel_forces_jit = jax.jit(unchecked_wheel_forces, static_argnames=("nodes", "chunk"))
 
 
 def wheel_forces(soil: Soil, wheel: Wheel, load, slip, slip_angle, gravity=9.80665,

@@ -1,8 +1,13 @@
 """Contact model against the independent quad/brentq reference and analytic limits.
 
-Tolerances: forces are compared relative to the normal force (the load),
-the scale every wheel force is measured against; the torque relative to
-load * radius. Float64 agrees to 1e-9 of that scale, float32 to 1e-4.
+Tolerances are the accuracy contract of `tj.DEFAULT_NODES` and
+`tj.REFERENCE_NODES`: forces are compared relative to the normal force (the
+load), the scale every wheel force is measured against; the torque relative
+to load * radius. At a prescribed sinkage F_z is no scale (for snow at tiny
+sinkage and a near-locked wheel it is ~0 or even negative while F_x is
+several newtons), so there the errors are relative to the largest of
+|F_x|, |F_y|, |F_z|. The default level is 1e-7 in float64 and 1e-4 in float32,
+the reference grade 1e-10.
 """
 
 import math
@@ -18,6 +23,7 @@ import terrajax as tj
 FORCES = ("drawbar_pull", "side_force", "normal_force", "torque")
 REGOLITH = tj.soils.get("ishigami2006-regolith")
 PAPER_WHEEL = tj.Wheel(radius=0.09, width=0.11)
+DEFAULT_TOL, REFERENCE_TOL, FLOAT32_TOL = 1e-7, 1e-10, 1e-4
 
 
 def ref_soil(name):
@@ -26,42 +32,67 @@ def ref_soil(name):
     return ref.PRESETS[key]
 
 
-def _stack_soils(names):
-    dicts = [tj.soils.get(n).as_dict() for n in names]
-    return tj.Soil(**{k: np.array([d[k] for d in dicts]) for k in dicts[0]})
+def _random_soils(rng, count):
+    """Every preset in turn, each third one with a random soil in its place.
+
+    The random soils draw n in [0.5, 1.5] and the other fields around the
+    presets' ranges (the reference takes the same dicts).
+    """
+    soils = [dict(ref_soil(tj.soils.names()[i % len(tj.soils.names())])) for i in range(count)]
+    for d in soils[2::3]:
+        a1 = rng.uniform(-0.2, 0.2)
+        d.update(c=rng.uniform(0, 5e3), phi=np.radians(rng.uniform(10, 45)),
+                 kc=rng.uniform(0, 2e4), kphi=10 ** rng.uniform(5, 6.3), n=rng.uniform(0.5, 1.5),
+                 kx0=rng.uniform(0.005, 0.05), kx1=rng.uniform(0, 0.05),
+                 ky0=rng.uniform(0.005, 0.05), ky1=rng.uniform(0, 0.05),
+                 rho=rng.uniform(800, 2000), a0=rng.uniform(abs(a1) + 0.05, 0.9 - abs(a1)),
+                 a1=a1, lam=rng.uniform(0, 1))
+    return soils
+
+
+def _stack(soils):
+    return tj.Soil(**{k: np.array([d[k] for d in soils]) for k in soils[0]})
 
 
 def _random_states(rng, count):
-    """Random operating points over the domain the issue names."""
-    names = [tj.soils.names()[i % len(tj.soils.names())] for i in range(count)]
+    """Random operating points over the envelope of the accuracy contract."""
+    soils = _random_soils(rng, count)
     slip = rng.uniform(-1, 1, count)
+    slip[count // 2:] = rng.uniform(-1, -0.9, count - count // 2)  # braking to locked
     slip[:6] = [-1.0, -1.0, 0.0, 0.0, 1.0, -0.999]
     beta = np.radians(rng.uniform(-60, 60, count))
     beta[6:9] = 0.0
     radius = rng.uniform(0.05, 0.5, count)
     width = rng.uniform(0.05, 0.3, count)
-    return names, slip, beta, radius, width
+    return soils, slip, beta, radius, width
 
 
-def _scale_errors(ours, theirs, radius):
-    scale = np.abs(theirs["normal_force"])
+def _scale_errors(ours, theirs, radius, scale=None):
+    """|ours - theirs| / scale per force (torque / radius); scale: the load by default."""
+    scale = np.abs(theirs["normal_force"]) if scale is None else scale
     errs = {k: np.abs(np.asarray(getattr(ours, k)) - theirs[k]) / scale for k in FORCES}
     errs["torque"] = errs["torque"] / radius
     return errs
 
 
-def _reference_batch(fn, names, *args):
-    out = [fn(ref_soil(n), *a) for n, *a in zip(names, *args)]
+def _reference_batch(fn, soils, *args):
+    out = [fn(d, *a) for d, *a in zip(soils, *args)]
     return {k: np.array([o[k] for o in out]) for k in out[0]}
+
+
+def _f32(tree):
+    return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), tree)
 
 
 @pytest.fixture(scope="module")
 def at_sinkage_cases():
     rng = np.random.default_rng(20061)
-    names, slip, beta, radius, width = _random_states(rng, 180)
-    sinkage = radius * rng.uniform(0.003, 0.7, len(names))
-    theirs = _reference_batch(ref.forces_at_sinkage, names, radius, width, sinkage, slip, beta)
-    return names, slip, beta, radius, width, sinkage, theirs
+    soils, slip, beta, radius, width = _random_states(rng, 240)
+    # Sinkage log-uniform over h/r in [0.003, 0.6]: small sinkage is the hard end.
+    sinkage = radius * np.exp(rng.uniform(np.log(0.003), np.log(0.6), len(soils)))
+    theirs = _reference_batch(ref.forces_at_sinkage, soils, radius, width, sinkage, slip, beta)
+    theirs["scale"] = np.max([np.abs(theirs[k]) for k in FORCES[:3]], axis=0)
+    return soils, slip, beta, radius, width, sinkage, theirs
 
 
 def test_presets_match_reference_soils():
@@ -73,62 +104,77 @@ def test_presets_match_reference_soils():
             assert ours[k] == pytest.approx(v, rel=1e-12), (name, k)
 
 
-def test_forces_at_sinkage_match_reference_float64(at_sinkage_cases):
-    names, slip, beta, radius, width, sinkage, theirs = at_sinkage_cases
-    ours = tj.forces_at_sinkage(_stack_soils(names), tj.Wheel(radius=radius, width=width),
-                                sinkage, slip, beta)
+@pytest.mark.parametrize("nodes, tol", [(tj.DEFAULT_NODES, DEFAULT_TOL),
+                                        (tj.REFERENCE_NODES, REFERENCE_TOL)])
+def test_forces_at_sinkage_match_reference_float64(at_sinkage_cases, nodes, tol):
+    soils, slip, beta, radius, width, sinkage, theirs = at_sinkage_cases
+    ours = tj.forces_at_sinkage(_stack(soils), tj.Wheel(radius=radius, width=width),
+                                sinkage, slip, beta, nodes=nodes)
     assert ours.drawbar_pull.dtype == jnp.float64
-    errs = _scale_errors(ours, theirs, radius)
-    for k, e in errs.items():
-        assert e.max() <= 1e-9, (k, e.max(), names[int(e.argmax())])
+    for k, e in _scale_errors(ours, theirs, radius, theirs["scale"]).items():
+        assert e.max() <= tol, (k, e.max(), int(e.argmax()))
     for k in ("theta_f", "theta_r", "theta_m"):
         np.testing.assert_allclose(getattr(ours, k), theirs[k], rtol=1e-13, atol=1e-15)
 
 
 def test_forces_at_sinkage_float32(at_sinkage_cases):
-    names, slip, beta, radius, width, sinkage, theirs = at_sinkage_cases
-    f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
-    soil = jax.tree_util.tree_map(f32, _stack_soils(names))
-    ours = tj.forces_at_sinkage(soil, tj.Wheel(radius=f32(radius), width=f32(width)),
-                                f32(sinkage), f32(slip), f32(beta))
+    soils, slip, beta, radius, width, sinkage, theirs = at_sinkage_cases
+    ours = tj.forces_at_sinkage(_f32(_stack(soils)), _f32(tj.Wheel(radius=radius, width=width)),
+                                *_f32((sinkage, slip, beta)))
     assert ours.drawbar_pull.dtype == jnp.float32
-    for k, e in _scale_errors(ours, theirs, radius).items():
-        assert e.max() <= 1e-4, (k, e.max())
+    for k, e in _scale_errors(ours, theirs, radius, theirs["scale"]).items():
+        assert e.max() <= FLOAT32_TOL, (k, e.max())
 
 
 @pytest.fixture(scope="module")
 def load_cases():
     rng = np.random.default_rng(7)
-    names, slip, beta, radius, width = _random_states(rng, 42)
-    capacity = np.array([ref.max_load(ref_soil(n), r, b, s, bt)
-                         for n, r, b, s, bt in zip(names, radius, width, slip, beta)])
+    soils, slip, beta, radius, width = _random_states(rng, 60)
+    capacity = np.array([ref.max_load(d, r, b, s, bt)
+                         for d, r, b, s, bt in zip(soils, radius, width, slip, beta)])
     # Loads from 1 N to 95 % of what the wheel carries, log-uniform.
     load = np.exp(rng.uniform(0.0, np.log(0.95 * capacity)))
-    theirs = _reference_batch(ref.wheel_forces, names, radius, width, load, slip, beta)
-    return names, slip, beta, radius, width, load, theirs
+    theirs = _reference_batch(ref.wheel_forces, soils, radius, width, load, slip, beta)
+    return soils, slip, beta, radius, width, load, theirs
 
 
-def test_wheel_forces_match_reference(load_cases):
-    names, slip, beta, radius, width, load, theirs = load_cases
-    ours = tj.wheel_forces(_stack_soils(names), tj.Wheel(radius=radius, width=width),
-                           load, slip, beta)
+@pytest.mark.parametrize("nodes, tol", [(tj.DEFAULT_NODES, DEFAULT_TOL),
+                                        (tj.REFERENCE_NODES, REFERENCE_TOL)])
+def test_wheel_forces_match_reference(load_cases, nodes, tol):
+    soils, slip, beta, radius, width, load, theirs = load_cases
+    ours = tj.wheel_forces(_stack(soils), tj.Wheel(radius=radius, width=width), load, slip,
+                           beta, nodes=nodes)
     assert np.all(np.asarray(ours.status) == tj.RESULTS.successful)
     for k, e in _scale_errors(ours, theirs, radius).items():
-        assert e.max() <= 1e-9, (k, e.max())
-    np.testing.assert_allclose(ours.sinkage, theirs["sinkage"], rtol=1e-9)
-    # F_z equals the load after the solve.
-    np.testing.assert_allclose(ours.normal_force, load, rtol=1e-12)
+        assert e.max() <= tol, (k, e.max())
+    np.testing.assert_allclose(ours.sinkage, theirs["sinkage"], rtol=tol)
+    # F_z meets the load to the solve's own residual tolerance.
+    np.testing.assert_allclose(ours.normal_force, load,
+                               rtol=tj.residual_tolerance(jnp.float64, nodes))
 
 
 def test_wheel_forces_float32(load_cases):
-    names, slip, beta, radius, width, load, theirs = load_cases
-    f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
-    soil = jax.tree_util.tree_map(f32, _stack_soils(names))
-    ours = tj.wheel_forces(soil, tj.Wheel(radius=f32(radius), width=f32(width)), f32(load),
-                           f32(slip), f32(beta))
+    soils, slip, beta, radius, width, load, theirs = load_cases
+    ours = tj.wheel_forces(_f32(_stack(soils)), _f32(tj.Wheel(radius=radius, width=width)),
+                           *_f32((load, slip, beta)))
     assert ours.sinkage.dtype == jnp.float32
+    assert np.all(np.asarray(ours.status) == tj.RESULTS.successful)
     for k, e in _scale_errors(ours, theirs, radius).items():
-        assert e.max() <= 1e-4, (k, e.max())
+        assert e.max() <= FLOAT32_TOL, (k, e.max())
+
+
+def test_large_batches_are_blocked_without_changing_results():
+    # More states than one block (tj.CHUNK_STATES): mapped block by block,
+    # padded at the end; each state must equal its own unblocked evaluation.
+    n = tj.CHUNK_STATES + 37
+    rng = np.random.default_rng(3)
+    load, slip, beta = rng.uniform(10, 80, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
+    big = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, beta)
+    idx = np.array([0, 1, tj.CHUNK_STATES - 1, tj.CHUNK_STATES, n - 1])
+    small = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load[idx], slip[idx], beta[idx])
+    for k in FORCES + ("sinkage",):
+        np.testing.assert_allclose(np.asarray(getattr(big, k))[idx], getattr(small, k),
+                                   rtol=1e-13)
 
 
 # ---------------------------------------------------------------- analytic limits
