@@ -105,9 +105,9 @@ def _phases(n: int, repeats: int, budget_s: float) -> dict:
     import jax.numpy as jnp
 
     import terrajax as tj
-    from terrajax._contact import contact_integrals
-    from terrajax.kernels import wheel_forces as _wheel_forces
     from terrajax import solve_sinkage
+    from terrajax.kernels import contact_integrals
+    from terrajax.kernels import wheel_forces as _wheel_forces
 
     from .bench_contact import states
 

@@ -417,10 +417,26 @@ def validate_state(soil: Soil, wheel: Wheel, slip, slip_angle, gravity) -> None:
                 f"modulus), got kc={soil.kc!r}, kphi={soil.kphi!r}, width={wheel.width!r}")
 
 
+def params_are_valid(soil: Soil, wheel: Wheel):
+    """The `Soil` and `Wheel` constructors' domain rules, on traced values.
+
+    Inside `jit` the constructors cannot inspect their fields; the kernels
+    check the same rules here and flag a violation as `invalid_input`.
+    """
+    finite = jnp.array(True)
+    for leaf in jax.tree_util.tree_leaves((soil, wheel)):
+        finite = finite & jnp.isfinite(leaf)
+    return (finite & (soil.c >= 0) & (soil.phi > 0) & (soil.phi < math.pi / 2) & (soil.n > 0)
+            & (soil.kx0 > 0) & (soil.ky0 > 0) & (soil.kx1 >= 0) & (soil.ky1 >= 0)
+            & (soil.rho >= 0) & (soil.lam >= 0) & (soil.lam <= 1)
+            & (soil.a0 - jnp.abs(soil.a1) > 0) & (soil.a0 + jnp.abs(soil.a1) < 1)
+            & (wheel.radius > 0) & (wheel.width > 0) & (soil.kc / wheel.width + soil.kphi > 0))
+
+
 def state_is_valid(soil: Soil, wheel: Wheel, slip, slip_angle, gravity):
-    """Traced counterpart of `validate_state`: a boolean array."""
+    """Traced counterpart of `validate_state` and of the parameter checks."""
     return ((slip >= -1) & (slip <= 1) & (jnp.abs(slip_angle) < math.pi / 2)
-            & (gravity > 0) & (soil.kc / wheel.width + soil.kphi > 0)
+            & (gravity > 0) & jnp.isfinite(gravity) & params_are_valid(soil, wheel)
             & jnp.isfinite(slip) & jnp.isfinite(slip_angle))
 
 

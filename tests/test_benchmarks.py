@@ -51,9 +51,13 @@ def test_op_census_counts_the_kernel_work():
 
     soil, wheel = tj.soils.get("ishigami2006-regolith"), tj.Wheel(0.09, 0.11)
     one = [jnp.asarray(v) for v in (40.0, 0.3, 0.2)]
-    jaxpr = jax.make_jaxpr(lambda *a: _wheel_forces(soil, wheel, *a, 9.80665, 24))(*one)
+    nodes = tj.DEFAULT_NODES
+    jaxpr = jax.make_jaxpr(lambda *a: _wheel_forces(soil, wheel, *a, 9.80665, nodes))(*one)
     c1, c3 = _census(jaxpr.jaxpr, 1.0), _census(jaxpr.jaxpr, 3.0)
-    # Every quadrature evaluation takes sines at the 4 x 24 nodes; more Newton
-    # steps mean proportionally more.
-    assert c1["sin"] >= 4 * 24
-    assert c3["sin"] > c1["sin"]
+    # Every quadrature evaluation takes two exponentials (stress and shear) at
+    # each of the 7 x nodes points; more Newton steps mean proportionally more.
+    assert c1["exp"] >= 2 * 7 * nodes
+    assert c3["exp"] > c1["exp"] + 2 * 7 * nodes
+    # The per-node trigonometry is polynomial: what remains of sin/cos/log is
+    # per state (angles, moduli), far below one call per node.
+    assert c3["sin"] + c3["cos"] + c3["log"] < 7 * nodes

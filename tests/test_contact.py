@@ -344,3 +344,29 @@ def test_traced_invalid_input_gives_status_not_silent_nan():
     out = f(1.5)
     assert int(out.status) == tj.RESULTS.invalid_input
     assert np.isnan(float(out.drawbar_pull))
+
+
+BAD_SOIL_FIELDS = [("phi", 0.0), ("phi", -0.2), ("phi", 1.6), ("n", 0.0), ("c", -500.0),
+                   ("lam", 1.5), ("lam", -0.5), ("kx0", 0.0), ("rho", -1.0), ("a0", 0.9),
+                   ("kphi", -1e7)]
+
+
+def test_traced_out_of_domain_soil_is_invalid_input():
+    # Inside jit the Soil constructor cannot check its fields: the kernels do.
+    # One batch: row i has BAD_SOIL_FIELDS[i] out of its domain; the last row
+    # is the valid preset.
+    base = REGOLITH.as_dict()
+    rows = [dict(base, **{k: v}) for k, v in BAD_SOIL_FIELDS] + [base]
+    fields = {k: jnp.array([r[k] for r in rows]) for k in base}
+
+    @jax.jit
+    def run(fields):
+        soil = REGOLITH.replace(**fields)
+        return (tj.wheel_forces(soil, PAPER_WHEEL, 64.7, 0.3, 0.1),
+                tj.forces_at_sinkage(soil, PAPER_WHEEL, 0.01, 0.3, 0.1))
+
+    for out in run(fields):
+        status = np.asarray(out.status)
+        assert list(status[:-1]) == [tj.RESULTS.invalid_input] * len(BAD_SOIL_FIELDS), status
+        assert np.all(np.isnan(np.asarray(out.drawbar_pull)[:-1]))
+        assert status[-1] == tj.RESULTS.successful and np.isfinite(out.drawbar_pull[-1])
