@@ -365,11 +365,14 @@ def contact_integrals(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, gravi
         arc_r = start_r - width_r * u
         sin_r, vers_r = sin_versine(arc_r)
         sigma_r = stress(*sin_versine(eq_start + eq_width * u))
-        rear_sums = panel_sums(arc_r, sin_r, vers_r, sigma_r, width_r * wt)
         arc_f = start_f - width_f * u
         sin_f_, vers_f = sin_versine(arc_f)
-        front_sums = panel_sums(arc_f, sin_f_, vers_f, stress(sin_f_, vers_f), width_f * wt)
-        return {k: acc[k] + rear_sums[k] + front_sums[k] for k in acc}, None
+        sigma_f = stress(sin_f_, vers_f)
+        both = [jnp.concatenate([a, b], axis=-2) for a, b in
+                ((arc_r, arc_f), (sin_r, sin_f_), (vers_r, vers_f), (sigma_r, sigma_f),
+                 (width_r * wt, width_f * wt))]
+        sums = panel_sums(*both)
+        return {k: acc[k] + sums[k] for k in acc}, None
 
     keys = ("normal_force",) if normal_only else (
         "normal_force", "drawbar_pull", "torque", "side_force")

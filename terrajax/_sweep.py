@@ -17,6 +17,7 @@ import numpy as np
 from ._contact import DEFAULT_NODES, _check_domain, validate_state
 from ._distributed import local_mesh
 from ._params import Soil, Wheel
+from ._sinkage import CHUNK_STATES
 from ._sinkage import unchecked_wheel_forces as _wheel_forces
 
 __all__ = ["Sweep", "sweep"]
@@ -93,7 +94,7 @@ _sweep_jit = jax.jit(_sweep_flat, static_argnames=("chunk", "nodes", "num_device
 
 
 def sweep(soil: Soil, wheel: Wheel, *, load, slip, slip_angle, slope=None,
-          gravity=9.80665, chunk: int = 4096, nodes: int = DEFAULT_NODES,
+          gravity=9.80665, chunk: int = CHUNK_STATES, nodes: int = DEFAULT_NODES,
           devices: int | None = None) -> Sweep:
     """Evaluate `wheel_forces` on the outer product of 1-D coordinate arrays.
 
