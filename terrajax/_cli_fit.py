@@ -8,38 +8,53 @@ of measured vs fitted drawbar pull and side force against slip per slip angle.
 
 from __future__ import annotations
 
-import json
 import math
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["register", "cmd_fit", "plot_fit"]
+from ._cli_common import CliError, FitRejected, write_json
+from ._outdir import StagedOutput
+from ._progress import Steps
+
+__all__ = ["register", "cmd_fit", "plot_fit", "fit_problems", "MAX_REDUCED_CHI2"]
+
+#: A reduced chi-square above this means the model does not describe the log
+#: (or the stated errors are off by more than 10x): the fitted soil would be
+#: a confident wrong number.
+MAX_REDUCED_CHI2 = 100.0
 
 
-def register(subparsers) -> None:
+def register(subparsers, parents=()) -> None:
     """Add the `fit` subcommand to the `terrajax` argument parser."""
     p = subparsers.add_parser("fit", help="fit soil parameters to single-wheel logs; "
-                                          "TOML + JSON + PNG")
+                                          "TOML + JSON + PNG", parents=list(parents))
     p.add_argument("logs", nargs="+", metavar="LOG.csv",
                    help="log CSV files (SPEC §8; geometry from the sidecar <name>.toml); "
                         "several logs are fitted jointly (same soil)")
-    p.add_argument("--radius", type=float, default=None, help="wheel radius, m (overrides sidecars)")
+    p.add_argument("--radius", type=float, default=None,
+                   help="wheel radius, m (overrides sidecars)")
     p.add_argument("--width", type=float, default=None, help="wheel width, m (overrides sidecars)")
     p.add_argument("--initial", default=None,
                    help="start soil: preset name or TOML (default ishigami2006-regolith)")
     p.add_argument("--free", default=None,
-                   help="comma-separated soil fields to fit (default c,phi,kc,kphi,n,kx0,kx1,ky0,ky1)")
+                   help="comma-separated soil fields to fit "
+                        "(default c,phi,kc,kphi,n,kx0,kx1,ky0,ky1)")
     p.add_argument("--fix", action="append", default=[], metavar="FIELD=VALUE",
                    help="hold a field fixed (SI; FIELD_deg=VALUE for degrees); repeatable")
     p.add_argument("--slip-min", type=float, default=-1.0, help="smallest slip kept")
     p.add_argument("--slip-max", type=float, default=1.0, help="largest slip kept")
-    p.add_argument("--max-angle-deg", type=float, default=None, help="largest |slip angle| kept, deg")
+    p.add_argument("--max-angle-deg", type=float, default=None,
+                   help="largest |slip angle| kept, deg")
     p.add_argument("--starts", type=int, default=4, help="number of starting soils")
     p.add_argument("--max-iter", type=int, default=100, help="Levenberg-Marquardt iterations")
-    p.add_argument("--out", default="fit_out", help="output folder")
+    p.add_argument("--force", action="store_true",
+                   help="write the result even when the fit is rejected (not converged, "
+                        f"non-finite or chi2/dof > {MAX_REDUCED_CHI2:g}); the exit status "
+                        "stays 1")
+    p.add_argument("--out", default="fit_out",
+                   help="output folder for soil.toml, fit.json, fit.png (replaced as one set)")
     p.set_defaults(func=cmd_fit)
 
 
@@ -48,7 +63,7 @@ def _parse_fixed(items) -> dict[str, float]:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep:
-            raise ValueError(f"--fix expects FIELD=VALUE, got {item!r}")
+            raise CliError(f"--fix expects FIELD=VALUE, got {item!r}")
         key = key.strip()
         scale = 1.0
         if key.endswith("_deg"):
@@ -56,70 +71,108 @@ def _parse_fixed(items) -> dict[str, float]:
         try:
             out[key] = float(value) * scale
         except ValueError:
-            raise ValueError(f"--fix {item!r}: {value!r} is not a number") from None
+            raise CliError(f"--fix {item!r}: {value!r} is not a number") from None
     return out
 
 
+def fit_problems(result) -> list[str]:
+    """Why a `fitting.FitResult` must not be trusted (empty when it may be).
+
+    Judged on the numbers themselves as well as on `converged`, so that a fit
+    reporting convergence at a non-finite cost is rejected too.
+    """
+    problems = []
+    if not result.converged:
+        problems.append(f"did not converge ({result.message})")
+    if not math.isfinite(float(result.cost)):
+        problems.append(f"the cost is {float(result.cost)}")
+    chi2 = float(result.reduced_chi2)
+    if not math.isfinite(chi2):
+        problems.append(f"chi2/dof is {chi2}")
+    elif chi2 > MAX_REDUCED_CHI2:
+        problems.append(f"chi2/dof = {chi2:.4g} > {MAX_REDUCED_CHI2:g}: the model does not "
+                        "describe this log")
+    if result.failed_rows:
+        problems.append(f"the fitted model fails to solve {result.failed_rows} of the "
+                        f"{result.n_rows} rows")
+    return problems
+
+
+def _load_selected(args, steps, fitting):
+    logs = []
+    for path in args.logs:
+        with steps.step(f"reading {path}") as tick:
+            log = fitting.load_log(path, radius=args.radius, width=args.width)
+            sel = fitting.select(log, slip_min=args.slip_min, slip_max=args.slip_max,
+                                 max_slip_angle=None if args.max_angle_deg is None
+                                 else math.radians(args.max_angle_deg))
+            tick.done(f"{path}: {log.n_rows} rows, {sel.n_rows} selected "
+                      f"(r={log.radius} m, b={log.width} m)")
+        if sel.n_rows == 0:
+            raise CliError(f"{path}: no rows left after the slip/angle selection")
+        logs.append(sel)
+    return logs
+
+
 def cmd_fit(args) -> int:
-    import jax
+    import warnings
 
     import fitting
     import terrajax as tj
 
-    fixed = _parse_fixed(args.fix)
-    free = fitting.DEFAULT_FREE if args.free is None else tuple(
-        f.strip() for f in args.free.split(",") if f.strip())
-    logs = []
-    for path in args.logs:
-        log = fitting.load_log(path, radius=args.radius, width=args.width)
-        sel = fitting.select(log, slip_min=args.slip_min, slip_max=args.slip_max,
-                             max_slip_angle=None if args.max_angle_deg is None
-                             else math.radians(args.max_angle_deg))
-        print(f"[1/4] {path}: {log.n_rows} rows, {sel.n_rows} selected "
-              f"(r={log.radius} m, b={log.width} m)", flush=True)
-        if sel.n_rows == 0:
-            raise ValueError(f"{path}: no rows left after the slip/angle selection")
-        logs.append(sel)
-    initial = tj.load_soil(args.initial) if args.initial else None
+    with StagedOutput(args.out) as stage:  # --out is checked before any work
+        fixed = _parse_fixed(args.fix)
+        free = fitting.DEFAULT_FREE if args.free is None else tuple(
+            f.strip() for f in args.free.split(",") if f.strip())
+        fitted_names = [f for f in free if f not in fixed]
+        steps = Steps(len(args.logs) + 2, quiet=args.quiet)
+        logs = _load_selected(args, steps, fitting)
+        n_rows = sum(int(lg.n_rows) for lg in logs)
+        if n_rows < len(fitted_names):
+            raise CliError(f"{n_rows} row{'s' if n_rows != 1 else ''} selected, fewer than the "
+                           f"{len(fitted_names)} free parameters ({', '.join(fitted_names)}): "
+                           "fix some (--fix, --free) or give more data")
+        initial = tj.load_soil(args.initial) if args.initial else None
 
-    t0 = time.perf_counter()
-    last = [0.0]
+        # No progress callback: an executable with a host callback is never
+        # written to the persistent compilation cache, and the fit is most of
+        # the compile time. The live indicator shows the elapsed time instead.
+        with steps.step(f"fitting {', '.join(fitted_names)} from {args.starts} starts") as tick, \
+                warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", fitting.IdentifiabilityWarning)
+            result = fitting.fit_soil(logs, initial=initial, free=free, fixed=fixed,
+                                      starts=args.starts, max_iter=args.max_iter)
+            tick.done(f"{result.message}; chi2/dof = {float(result.reduced_chi2):.4g}")
+        for w in caught:
+            print(f"warning: {w.message}", file=sys.stderr)
+        print(result.summary())
+        problems = fit_problems(result)
+        if problems and not args.force:
+            raise FitRejected("fit rejected: " + "; ".join(problems) + f". Nothing written to "
+                              f"{args.out} (--force writes it anyway)")
+        with steps.step("writing soil.toml, fit.json, fit.png"):
+            _write_set(stage.path, result, args, problems)
+    print(f"wrote {stage.out}/soil.toml, fit.json, fit.png")
+    if problems:
+        raise FitRejected("fit rejected but written (--force): " + "; ".join(problems))
+    return 0
 
-    def progress(it, cost):
-        now = time.perf_counter()
-        if now - last[0] > 0.2:  # throttle: the loop may run many iterations per second
-            last[0] = now
-            print(f"\r[3/4] iteration {int(it):3d}  cost {float(cost):.6g}   ", end="",
-                  file=sys.stderr, flush=True)
 
-    print(f"[2/4] compiling and fitting ({', '.join(f for f in free if f not in fixed)}) "
-          f"from {args.starts} starts; the first compile takes a while...", flush=True)
-    import warnings
+def _write_set(folder: Path, result, args, problems) -> None:
+    import terrajax as tj
 
-    with jax.enable_x64(True), warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", fitting.IdentifiabilityWarning)
-        result = fitting.fit_soil(logs, initial=initial, free=free, fixed=fixed,
-                                  starts=args.starts, max_iter=args.max_iter, progress=progress)
-    print("", file=sys.stderr)
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
-    print(f"[3/4] {result.message} in {time.perf_counter() - t0:.1f} s", flush=True)
-    print(result.summary())
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    toml_path, json_path, png_path = out / "soil.toml", out / "fit.json", out / "fit.png"
     names = ", ".join(str(p) for p in args.logs)
-    tj.save_soil(toml_path, result.soil,
+    warning = "".join(f"\nREJECTED: {p}" for p in problems)
+    tj.save_soil(folder / "soil.toml", result.soil,
                  comment=f"fitted by `terrajax fit` to {names}\n{result.message}, "
-                         f"chi2/dof = {result.reduced_chi2:.4g}"
+                         f"chi2/dof = {result.reduced_chi2:.4g}" + warning
                  + "".join(f"\n{n}" for n in result.identifiability))
     payload = result.to_dict()
     payload["logs"] = [str(p) for p in args.logs]
-    json_path.write_text(json.dumps(payload, indent=2, allow_nan=False, default=float))
-    plot_fit(result, png_path, title=f"terrajax fit: {names}")
-    print(f"[4/4] wrote {toml_path}, {json_path}, {png_path}")
-    return 0
+    payload["accepted"] = not problems
+    payload["problems"] = problems
+    write_json(folder / "fit.json", payload)
+    plot_fit(result, folder / "fit.png", title=f"terrajax fit: {names}")
 
 
 def plot_fit(result, path, *, title: str = "", gravity: float = 9.80665) -> None:
@@ -136,7 +189,6 @@ def plot_fit(result, path, *, title: str = "", gravity: float = 9.80665) -> None
         gravity: m/s^2, as in the fit.
     """
     import jax
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -155,13 +207,18 @@ def plot_fit(result, path, *, title: str = "", gravity: float = 9.80665) -> None
         beta = float(np.mean(d["slip_angle"][sel]))
         load = float(np.mean(d["load"][sel]))
         wheel = tj.Wheel(radius=float(d["radius"][sel][0]), width=float(d["width"][sel][0]))
-        with jax.enable_x64(True):
-            curve = tj.wheel_forces(result.soil, wheel, load, slips, beta, gravity, throw=False)
+        curve = None
+        if abs(beta) < math.pi / 2:  # no model curve outside the model's domain; data still shown
+            with jax.enable_x64(True):
+                curve = tj.wheel_forces(result.soil, wheel, load, slips, beta, gravity,
+                                        throw=False)
         col = colors[g]
         lab = f"{math.degrees(abs(beta)):.0f}°"
-        for ax, meas, fit, model in ((axes[0], "drawbar_pull", "fit_drawbar_pull", curve.drawbar_pull),
-                                     (axes[1], "side_force", "fit_side_force", curve.side_force)):
-            ax.plot(slips, np.asarray(model), color=col, label=f"β={lab} fit (W={load:.0f} N)")
+        for ax, meas, fit, model in ((axes[0], "drawbar_pull", "fit_drawbar_pull", "drawbar_pull"),
+                                     (axes[1], "side_force", "fit_side_force", "side_force")):
+            if curve is not None:
+                ax.plot(slips, np.asarray(getattr(curve, model)), color=col,
+                        label=f"β={lab} fit (W={load:.0f} N)")
             keep = sel if meas == "drawbar_pull" else sel & d["has_side_force"]
             ax.plot(d["slip"][keep], d[meas][keep], "o", color=col, mfc="none", ms=5)
             ax.plot(d["slip"][keep], d[fit][keep], "x", color=col, ms=4, alpha=0.6)

@@ -3,32 +3,48 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
+
+from ._outdir import StagedOutput
+from ._progress import Steps
 
 __all__ = ["register", "limits_table"]
 
 
-def register(subparsers) -> None:
-    p = subparsers.add_parser("limits", help="max slope climbing/crossing per rover; map PNG")
+def register(subparsers, parents=()) -> None:
+    """Add the `limits` subcommand to the `terrajax` argument parser."""
+    p = subparsers.add_parser("limits", help="max slope climbing/crossing per rover; map PNG",
+                              parents=list(parents))
     p.add_argument("--soil", default="ishigami2006-regolith",
                    help="soil preset name or TOML file (e.g. from `terrajax fit`)")
     p.add_argument("--rover", action="append", default=None,
                    help="rover preset name or TOML (repeatable); default: the paper's four "
                         "Motor x Config presets")
-    p.add_argument("--gravity", default=None, help="earth, moon, mars or m/s^2 (overrides the rover's)")
+    p.add_argument("--gravity", default=None,
+                   help="earth, moon, mars or m/s^2 (overrides the rover's)")
     p.add_argument("--heading-deg", type=float, action="append", default=None,
                    help="heading from uphill, deg (repeatable); default 0 and 90")
     p.add_argument("--map-max-slope-deg", type=float, default=40.0)
     p.add_argument("--map-slope-step-deg", type=float, default=1.0)
     p.add_argument("--map-heading-step-deg", type=float, default=10.0)
-    p.add_argument("--out", default="limits_out", help="output folder for map.png")
+    p.add_argument("--out", default="limits_out",
+                   help="output folder for map.png (replaced as a whole on success)")
     p.set_defaults(func=cmd_limits)
 
 
-def limits_table(soil, named_rovers, headings) -> list[dict]:
-    """Rows of max slope per rover and heading (angles in deg)."""
+def limits_table(soil, named_rovers, headings, tick=None) -> list[dict]:
+    """Rows of max slope per rover and heading (angles in deg).
+
+    Args:
+        soil: A `terrajax.Soil`.
+        named_rovers: ``(name, Rover)`` pairs.
+        headings: Headings from uphill, rad.
+        tick: Optional `terrajax._progress.Ticker`, advanced once per row.
+
+    Returns:
+        One dict per (rover, heading), in that order.
+    """
     import terrajax as tj
 
     rows = []
@@ -40,7 +56,18 @@ def limits_table(soil, named_rovers, headings) -> list[dict]:
                              mobility_deg=float(np.degrees(res.mobility_slope)),
                              trafficability_deg=float(np.degrees(res.trafficability_slope)),
                              tipover_deg=float(np.degrees(res.tipover_slope))))
+            if tick is not None:
+                tick.advance()
     return rows
+
+
+def _print_table(rows) -> None:
+    print(f"{'rover':<34} {'heading':>7} {'max slope':>9}  {'binding':<15} "
+          f"{'mobility':>8} {'traffic.':>8} {'tip-over':>8}")
+    for r in rows:
+        print(f"{r['rover']:<34} {r['heading_deg']:>6.0f}° {r['slope_deg']:>8.2f}°  "
+              f"{r['limit']:<15} {r['mobility_deg']:>7.2f}° {r['trafficability_deg']:>7.2f}° "
+              f"{r['tipover_deg']:>7.2f}°")
 
 
 def cmd_limits(args) -> int:
@@ -50,28 +77,30 @@ def cmd_limits(args) -> int:
     from terrajax._rover import gravity_from_name
     from terrajax._rover_io import load_rover
 
-    soil = load_soil(args.soil)
-    specs = args.rover or tj.rovers.names()
-    named = [(str(s), load_rover(s)) for s in specs]
-    if args.gravity is not None:
-        g = gravity_from_name(args.gravity)
-        named = [(n, r.replace(gravity=g)) for n, r in named]
-    headings = [math.radians(h) for h in (args.heading_deg or [0.0, 90.0])]
-    print(f"soil {args.soil}; {len(named)} rover(s); headings "
-          f"{', '.join(f'{math.degrees(h):g}' for h in headings)} deg", flush=True)
-    rows = limits_table(soil, named, headings)
-    print(f"{'rover':<34} {'heading':>7} {'max slope':>9}  {'binding':<15} "
-          f"{'mobility':>8} {'traffic.':>8} {'tip-over':>8}")
-    for r in rows:
-        print(f"{r['rover']:<34} {r['heading_deg']:>6.0f}° {r['slope_deg']:>8.2f}°  "
-              f"{r['limit']:<15} {r['mobility_deg']:>7.2f}° {r['trafficability_deg']:>7.2f}° "
-              f"{r['tipover_deg']:>7.2f}°")
-    slopes = np.radians(np.arange(0.0, args.map_max_slope_deg + 1e-9, args.map_slope_step_deg))
-    heads = np.radians(np.arange(0.0, 360.0 + 1e-9, args.map_heading_step_deg))
-    name, rover = named[0]
-    tmap = tj.traversability_map(soil, rover, slopes, heads)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    _plots.traversability_map(tmap, out / "map.png", title=f"{name} on {args.soil}")
-    print(f"wrote {out / 'map.png'} ({len(slopes)} slopes x {len(heads)} headings, {name})")
+    with StagedOutput(args.out) as stage:  # --out is checked before any work
+        soil = load_soil(args.soil)
+        specs = args.rover or tj.rovers.names()
+        named = [(str(s), load_rover(s)) for s in specs]
+        if args.gravity is not None:
+            g = gravity_from_name(args.gravity)
+            named = [(n, r.replace(gravity=g)) for n, r in named]
+        headings = [math.radians(h) for h in (args.heading_deg or [0.0, 90.0])]
+        slopes = np.radians(np.arange(0.0, args.map_max_slope_deg + 1e-9,
+                                      args.map_slope_step_deg))
+        heads = np.radians(np.arange(0.0, 360.0 + 1e-9, args.map_heading_step_deg))
+        steps = Steps(3, quiet=args.quiet)
+        steps.print(f"soil {args.soil}; {len(named)} rover(s); headings "
+                    f"{', '.join(f'{math.degrees(h):g}' for h in headings)} deg")
+        with steps.step("maximum slope per rover and heading",
+                        total=len(named) * len(headings)) as tick:
+            rows = limits_table(soil, named, headings, tick)
+        _print_table(rows)
+        name, rover = named[0]
+        with steps.step(f"traversability map, {len(slopes)} slopes x {len(heads)} headings, "
+                        f"{name}"):
+            tmap = tj.traversability_map(soil, rover, slopes, heads)
+        with steps.step("writing map.png"):
+            _plots.traversability_map(tmap, stage.path / "map.png",
+                                      title=f"{name} on {args.soil}")
+    print(f"wrote {stage.out / 'map.png'} ({len(slopes)} slopes x {len(heads)} headings, {name})")
     return 0

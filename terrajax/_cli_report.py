@@ -5,9 +5,11 @@ from __future__ import annotations
 __all__ = ["register"]
 
 
-def register(subparsers) -> None:
+def register(subparsers, parents=()) -> None:
+    """Add the `report` subcommand to the `terrajax` argument parser."""
     p = subparsers.add_parser(
-        "report", help="end to end: fit logs, sweep, slope limits, map, sensitivities -> HTML/MD/JSON")
+        "report", parents=list(parents),
+        help="end to end: fit logs, sweep, slope limits, map, sensitivities -> HTML/MD/JSON")
     p.add_argument("--log", action="append", default=None, metavar="LOG.csv",
                    help="single-wheel log (repeatable); default: the shipped synthetic log")
     p.add_argument("--soil", default=None,
@@ -15,12 +17,21 @@ def register(subparsers) -> None:
                         "when no --log is given")
     p.add_argument("--rover", default=None, help="rover preset or TOML for the map "
                    "(default: the paper's Motor-B, Config-A)")
-    p.add_argument("--out", default="report", help="output folder (default: report)")
+    p.add_argument("--force", action="store_true",
+                   help="report on a fit that is rejected (not converged, non-finite or "
+                        "chi2/dof > 100), marked as such; the exit status stays 1")
+    p.add_argument("--out", default="report",
+                   help="output folder (default: report; replaced as one set on success)")
     p.set_defaults(func=cmd_report)
 
 
 def cmd_report(args) -> int:
+    from terrajax._cli_common import FitRejected
     from terrajax._report import run_report
 
-    run_report(logs=args.log, soil=args.soil, rover=args.rover, out_dir=args.out)
+    results = run_report(logs=args.log, soil=args.soil, rover=args.rover, out_dir=args.out,
+                         quiet=args.quiet, force=args.force)
+    if results.get("fit_problems"):
+        raise FitRejected("fit rejected but reported on (--force): "
+                          + "; ".join(results["fit_problems"]))
     return 0

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["fig5", "traversability_map"]
+__all__ = ["fig5", "traversability_map", "map_figure"]
 
 
 def fig5(result, path: Path, *, title: str = "", data=None) -> None:
@@ -48,6 +48,13 @@ def fig5(result, path: Path, *, title: str = "", data=None) -> None:
     plt.close(fig)
 
 
+#: Cell colour per `terrajax.LIMITS` name; a criterion added later gets grey
+#: rather than breaking the figure.
+_LIMIT_COLOURS = {"mobility": "tab:orange", "trafficability": "tab:red",
+                  "tipover": "tab:purple", "none": "tab:green"}
+_LIMIT_LABELS = {"tipover": "tip-over", "none": "traversable"}
+
+
 def traversability_map(result, path: Path, *, title: str = "") -> None:
     """Binding criterion per (slope, heading) cell of a `terrajax.TraversabilityMap`.
 
@@ -56,21 +63,37 @@ def traversability_map(result, path: Path, *, title: str = "") -> None:
         path: PNG path.
         title: figure title.
     """
+    map_figure(np.asarray(result.limit_code), np.degrees(result.slopes),
+               np.degrees(result.headings), np.degrees(result.max_slope_per_heading()), path,
+               title=title)
+
+
+def map_figure(code, slopes_deg, headings_deg, max_slope_deg, path: Path, *,
+               title: str = "", limits=None) -> None:
+    """The traversability map from plain arrays (as stored in results.json).
+
+    Args:
+        code: (n_slopes, n_headings) index into `limits` per cell.
+        slopes_deg, headings_deg: Grid axes, deg.
+        max_slope_deg: Largest traversable grid slope per heading, deg (NaN: none).
+        path: PNG path.
+        title: Figure title.
+        limits: Names of the codes (default `terrajax.LIMITS`).
+    """
     from matplotlib.colors import BoundaryNorm, ListedColormap
 
     from ._limits import LIMITS
 
-    code = np.asarray(result.limit_code)
-    # Colour order follows LIMITS: mobility, trafficability, tipover, none.
-    cmap = ListedColormap(["tab:orange", "tab:red", "tab:purple", "tab:green"])
-    norm = BoundaryNorm(np.arange(-0.5, len(LIMITS)), cmap.N)
+    limits = list(LIMITS if limits is None else limits)
+    cmap = ListedColormap([_LIMIT_COLOURS.get(n, "tab:gray") for n in limits])
+    norm = BoundaryNorm(np.arange(-0.5, len(limits)), cmap.N)
     fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
-    heads = np.degrees(result.headings)
-    slopes = np.degrees(result.slopes)
-    mesh = ax.pcolormesh(heads, slopes, code, cmap=cmap, norm=norm, shading="nearest")
-    cbar = fig.colorbar(mesh, ax=ax, ticks=range(len(LIMITS)))
-    cbar.ax.set_yticklabels(["mobility", "trafficability", "tip-over", "traversable"])
-    ax.plot(heads, np.degrees(result.max_slope_per_heading()), "k-", lw=1, label="max slope")
+    heads, slopes = np.asarray(headings_deg, float), np.asarray(slopes_deg, float)
+    mesh = ax.pcolormesh(heads, slopes, np.asarray(code), cmap=cmap, norm=norm,
+                         shading="nearest")
+    cbar = fig.colorbar(mesh, ax=ax, ticks=range(len(limits)))
+    cbar.ax.set_yticklabels([_LIMIT_LABELS.get(n, n) for n in limits])
+    ax.plot(heads, np.asarray(max_slope_deg, float), "k-", lw=1, label="max slope")
     ax.set_xlabel("heading from uphill ψ [deg]")
     ax.set_ylabel("slope α [deg]")
     ax.legend(loc="upper right", fontsize=8)

@@ -1,4 +1,4 @@
-"""`terrajax report`: from single-wheel data to slope limits, explained.
+"""`terrajax report`, compute half: from single-wheel data to a results dictionary.
 
 The application layer's main job. It is the one module (with the CLI) that
 uses both `terrajax` and `fitting`: load and validate the logs, fit the soil
@@ -9,31 +9,30 @@ values beside), the traversability map, the sensitivity of each climbing
 limit to every fitted soil parameter (exact gradients through the implicit
 solves) and the slope-limit uncertainty propagated from the fit covariance.
 
-Everything is written to a temporary folder beside `out_dir` and moved in
-only when the whole pipeline succeeded, so a failure leaves nothing
-half-finished in `out_dir`.
+Everything runs in this process, one step after another, each step printed
+with its time. `terrajax._report_render` turns the results into the files;
+they are staged beside `out_dir` and swapped in as one set
+(`terrajax._outdir`), so a failure or a kill leaves `out_dir` as it was.
 """
 
 from __future__ import annotations
 
-import base64
-import concurrent.futures as cf
-import html
-import json
 import math
-import multiprocessing
-import shutil
-import tempfile
 import time
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["run_report", "DEFAULT_LOG", "PAPER_TABLE2", "PAPER_TRAVERSE"]
+from ._cli_common import FitRejected
+from ._outdir import StagedOutput
+from ._progress import Steps
+
+__all__ = ["run_report", "compute_report", "ReportError", "DEFAULT_LOG", "PAPER_TABLE2",
+           "PAPER_TRAVERSE"]
 
 #: The shipped synthetic log (paper soil and wheel, 2 % noise), by resource name.
 DEFAULT_LOG = "ishigami2006_synthetic.csv"
@@ -66,45 +65,46 @@ def _finite(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
-class _Progress:
-    def __init__(self, out: Callable[[str], None], steps: int):
-        self.out, self.steps, self.k, self.t0 = out, steps, 0, time.perf_counter()
-
-    def __call__(self, message: str) -> None:
-        self.k += 1
-        self.out(f"[{self.k}/{self.steps} {time.perf_counter() - self.t0:6.1f}s] {message}")
-
-
-def _load_logs(paths, progress):
+def _load_logs(paths, steps):
     import fitting
 
     if not paths:
         paths = [default_log_path()]
     logs = []
-    for p in paths:
-        try:
-            logs.append(fitting.load_log(p))
-        except fitting.LogError as err:
-            raise ReportError(str(err)) from None
-        except FileNotFoundError:
-            raise ReportError(f"{p}: no such log file") from None
-    progress(f"loaded {len(logs)} log(s): " + ", ".join(
-        f"{lg.name or Path(str(lg.source)).stem} ({lg.n_rows} rows)" for lg in logs))
+    with steps.step(f"loading {len(paths)} log(s)") as tick:
+        for p in paths:
+            try:
+                logs.append(fitting.load_log(p))
+            except fitting.LogError as err:
+                raise ReportError(str(err)) from None
+            except FileNotFoundError:
+                raise ReportError(f"{p}: no such log file") from None
+        tick.done(f"loaded {len(logs)} log(s): " + ", ".join(
+            f"{lg.name or Path(str(lg.source)).stem} ({lg.n_rows} rows)" for lg in logs))
     return logs
 
 
-def _fit(logs, initial, progress):
+def _fit(logs, initial, steps, force):
     import fitting
 
-    result = fitting.fit_soil(logs if len(logs) > 1 else logs[0], initial=initial)
-    progress(f"fitted soil: {result.message}; chi2/dof = {result.reduced_chi2:.3g}")
-    if result.failed_rows:
-        raise ReportError(f"the fitted model failed to solve {result.failed_rows} log rows "
-                          "(load beyond what the wheel carries?)")
-    return result
+    from ._cli_fit import fit_problems
+
+    n_rows = sum(int(lg.n_rows) for lg in logs)
+    n_free = len(fitting.DEFAULT_FREE)
+    if n_rows < n_free:
+        raise ReportError(f"{n_rows} log row{'s' if n_rows != 1 else ''}, fewer than the "
+                          f"{n_free} fitted soil parameters ({', '.join(fitting.DEFAULT_FREE)})")
+    with steps.step("fitting the soil") as tick:
+        result = fitting.fit_soil(logs if len(logs) > 1 else logs[0], initial=initial)
+        tick.done(f"fitted soil: {result.message}; chi2/dof = {result.reduced_chi2:.3g}")
+    problems = fit_problems(result)
+    if problems and not force:
+        raise FitRejected("fit rejected: " + "; ".join(problems)
+                          + ". No report written (--force reports on it anyway)")
+    return result, problems
 
 
-def _climbing_limits(soil, gravity_name, gravity):
+def _climbing_limits(soil, gravity_name, gravity, tick):
     import terrajax as tj
 
     rows = []
@@ -123,10 +123,11 @@ def _climbing_limits(soil, gravity_name, gravity):
                 loads_n=np.asarray(res.operating_point.loads).round(3).tolist(),
                 torques_nm=np.asarray(res.operating_point.torques).round(4).tolist(),
                 paper_deg=paper[0], paper_limit=paper[1]))
+            tick.advance()
     return rows
 
 
-def _crossing_limits(soil, gravity_name, gravity):
+def _crossing_limits(soil, gravity_name, gravity, tick):
     import terrajax as tj
 
     rows = []
@@ -137,10 +138,11 @@ def _crossing_limits(soil, gravity_name, gravity):
         rows.append(dict(gravity=gravity_name, steering=label, slope_deg=_deg(res.slope),
                          limit=str(res.limit),
                          paper_deg=PAPER_TRAVERSE[label] if gravity_name == "earth" else None))
+        tick.advance()
     return rows
 
 
-def _sensitivities(fit, soil):
+def _sensitivities(fit, soil, tick):
     """d(climbing limit)/d(fitted parameter) and the propagated standard error."""
     import terrajax as tj
 
@@ -166,6 +168,7 @@ def _sensitivities(fit, soil):
                 deg_per_stderr={n: _finite(np.degrees(g) * fit.stderr[n])
                                 for n, g in zip(names, grad)},
                 stderr_deg=float(np.degrees(math.sqrt(max(var, 0.0))))))
+            tick.advance()
     return rows
 
 
@@ -186,120 +189,6 @@ def _slope_of(soil, rover):
 _slope_grad = jax.jit(jax.grad(_slope_of))
 
 
-SLOPES_DEG = np.arange(0.0, 40.5, 1.0)
-HEADINGS_DEG = np.arange(0.0, 361.0, 10.0)
-
-
-def _img_tag(path: Path, alt: str) -> str:
-    data = base64.b64encode(path.read_bytes()).decode()
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}" style="max-width:100%">'
-
-
-def _markdown(results: dict[str, Any]) -> str:
-    lines = ["# terrajax slope-traversability report", ""]
-    lines += [f"Generated {results['generated']} by terrajax {results['version']} "
-              f"(jax {results['jax_version']}, {results['device']}). "
-              "Model: Ishigami et al. (2006) wheel-soil contact, SPEC.md.", ""]
-    lines += ["## Data", ""]
-    for lg in results["logs"]:
-        lines.append(f"- `{lg['source']}`: {lg['name']} — {lg['rows']} rows, wheel r = "
-                     f"{lg['radius_m']} m, b = {lg['width_m']} m"
-                     + (" **(synthetic data)**" if lg["synthetic"] else ""))
-    lines.append("")
-    fit = results.get("fit")
-    if fit:
-        lines += ["## Fitted soil", "", f"{fit['message']}; χ²/dof = {fit['reduced_chi2']:.3g}, "
-                  f"{fit['n_rows']} rows.", "", "| parameter | value | std. error | unit |",
-                  "|---|---|---|---|"]
-        for n in fit["names"]:
-            lines.append(f"| {n} | {fit['values'][n]:.5g} | {fit['stderr'][n] if fit['stderr'][n] is None else format(fit['stderr'][n], '.3g')} | {fit['units'][n]} |")
-        for note in fit.get("identifiability", []):
-            lines.append(f"\n> {note}")
-        if results.get("truth"):
-            lines += ["", "Soil that generated the synthetic log, for comparison: "
-                      + ", ".join(f"{k} = {v:.5g}" for k, v in results["truth"].items()), ""]
-        lines += ["", "Fit error per slip angle (RMS, % of load):", "",
-                  "| slip angle | rows | drawbar pull | side force |", "|---|---|---|---|"]
-        for a in fit["per_angle"]:
-            side = ("–" if a["rms_side_force_pct"] is None
-                    else f"{a['rms_side_force_pct']:.2f} %")
-            lines.append(f"| {a['slip_angle_deg']:.0f}° | {a['n']} | "
-                         f"{a['rms_drawbar_pull_pct']:.2f} % | {side} |")
-        lines.append("")
-    else:
-        lines += ["## Soil", "", "Given, not fitted: " + ", ".join(
-            f"{k} = {v:.5g}" for k, v in results["soil"].items()), ""]
-    lines += ["![Fig. 5 analogue](fig5.png)", "", "## Slope climbing (Table 2 analogue)", "",
-              "| gravity | motor | config | model max slope | binding | mobility | "
-              "trafficability | tip-over | paper |", "|---|---|---|---|---|---|---|---|---|"]
-    for r in results["climbing"]:
-        paper = f"{r['paper_deg']:.0f}° ({r['paper_limit']})" if r["paper_deg"] else "–"
-        lines.append(f"| {r['gravity']} | {r['motor']} | {r['config']} | {r['slope_deg']:.1f}° | "
-                     f"{r['limit']} | {r['mobility_deg']:.1f}° | {r['trafficability_deg']:.1f}° | "
-                     f"{r['tipover_deg']:.1f}° | {paper} |")
-    lines += ["", "## Slope traversing, Motor-B (Fig. 11 analogue)", "",
-              "| gravity | steering | model max slope | binding | paper |", "|---|---|---|---|---|"]
-    for r in results["crossing"]:
-        paper = f"{r['paper_deg']:.0f}°" if r["paper_deg"] else "–"
-        lines.append(f"| {r['gravity']} | {r['steering']} | {r['slope_deg']:.1f}° | "
-                     f"{r['limit']} | {paper} |")
-    if results.get("sensitivity") and results["sensitivity"][0].get("deg_per_stderr"):
-        names = list(results["sensitivity"][0]["deg_per_stderr"])
-        lines += ["", "## Sensitivity of the climbing limit (Earth)", "",
-                  "Change of the maximum slope (deg) for a one-standard-error change of each "
-                  "fitted parameter (exact gradients), and the limit's standard error "
-                  "propagated from the fit covariance (linearised).", "",
-                  "| motor | config | " + " | ".join(names) + " | σ(max slope) |",
-                  "|---|---|" + "---|" * (len(names) + 1)]
-        for r in results["sensitivity"]:
-            cells = " | ".join("–" if r["deg_per_stderr"][n] is None
-                               else f"{r['deg_per_stderr'][n]:+.3f}" for n in names)
-            lines.append(f"| {r['motor']} | {r['config']} | {cells} | ±{r['stderr_deg']:.2f}° |")
-    lines += ["", "## Traversability map (Motor-B, Config-A, Earth)", "",
-              "![traversability map](map.png)", "", "## Reading this report", "",
-              results["notes"], ""]
-    return "\n".join(lines)
-
-
-def _html(markdown_text: str, folder: Path) -> str:
-    """A small self-contained HTML rendering (tables, headings, images inlined)."""
-    out, table = [], []
-
-    def flush_table():
-        if table:
-            rows = [r for r in table if not set(r.replace("|", "").strip()) <= set("-")]
-            cells = [[html.escape(c.strip()) for c in r.strip().strip("|").split("|")] for r in rows]
-            out.append("<table><tr>" + "".join(f"<th>{c}</th>" for c in cells[0]) + "</tr>"
-                       + "".join("<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>"
-                                 for row in cells[1:]) + "</table>")
-            table.clear()
-
-    for line in markdown_text.splitlines():
-        if line.startswith("|"):
-            table.append(line)
-            continue
-        flush_table()
-        if line.startswith("# "):
-            out.append(f"<h1>{html.escape(line[2:])}</h1>")
-        elif line.startswith("## "):
-            out.append(f"<h2>{html.escape(line[3:])}</h2>")
-        elif line.startswith("!["):
-            alt, src = line[2:].split("](")
-            out.append(_img_tag(folder / src.rstrip(")"), alt))
-        elif line.startswith("> "):
-            out.append(f"<blockquote>{html.escape(line[2:])}</blockquote>")
-        elif line.startswith("- "):
-            out.append(f"<li>{html.escape(line[2:])}</li>")
-        elif line.strip():
-            out.append(f"<p>{html.escape(line)}</p>")
-    flush_table()
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;line-height:1.4}"
-             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
-             "padding:3px 8px;text-align:right}blockquote{color:#a40}")
-    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>terrajax report</title>"
-            f"<style>{style}</style></head><body>{''.join(out)}</body></html>\n")
-
-
 NOTES = (
     "Limits follow the paper's §4: mobility (a wheel's resistance torque reaches its motor's "
     "limit), trafficability (no steady slip ≤ 1 balances the slope-parallel weight), tip-over "
@@ -313,9 +202,38 @@ NOTES = (
     "so limits move.")
 
 
-def run_report(logs=None, soil=None, rover=None, out_dir="report",
-               progress: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run the whole pipeline and write report.md, report.html, PNGs and results.json.
+SLOPES_DEG = np.arange(0.0, 40.5, 1.0)
+HEADINGS_DEG = np.arange(0.0, 361.0, 10.0)
+SWEEP_SLIPS = np.linspace(0.0, 0.8, 41)
+SWEEP_ANGLES_DEG = np.arange(0.0, 31.0, 5.0)
+
+
+def _sweep(fit, fitted, ref_log):
+    """The fitted model over slip x slip angle at the log's median load, plus its rows there."""
+    import terrajax as tj
+
+    wheel = (tj.Wheel(radius=ref_log.radius, width=ref_log.width) if ref_log is not None
+             else tj.Wheel(radius=0.09, width=0.11))
+    load = (float(np.median(np.asarray(ref_log.load)[np.asarray(ref_log.mask)]))
+            if ref_log is not None else 64.7)
+    sw = tj.sweep(fitted, wheel, load=np.array([load]), slip=SWEEP_SLIPS,
+                  slip_angle=np.radians(SWEEP_ANGLES_DEG))
+    out = dict(load_n=load, slip=SWEEP_SLIPS, slip_angle_deg=SWEEP_ANGLES_DEG,
+               drawbar_pull_n=np.asarray(sw.drawbar_pull)[0],
+               side_force_n=np.asarray(sw.side_force)[0], torque_nm=np.asarray(sw.torque)[0],
+               status=np.asarray(sw.status)[0], rows=None)
+    if fit is not None:
+        d = fit.data
+        # Only the rows at the plotted load (the lines are for one load).
+        near = np.abs(np.asarray(d["load"]) / load - 1.0) < 0.05
+        out["rows"] = {k: np.asarray(d[k])[near]
+                       for k in ("slip", "slip_angle", "drawbar_pull", "side_force")}
+    return out
+
+
+def compute_report(logs=None, soil=None, rover=None, *, steps: Steps,
+                   force: bool = False) -> dict[str, Any]:
+    """Run the whole pipeline in this process; return the results dictionary.
 
     Args:
         logs: Log CSV paths (default: the shipped synthetic log).
@@ -323,102 +241,88 @@ def run_report(logs=None, soil=None, rover=None, out_dir="report",
             guess, without logs it replaces the fit.
         rover: Rover TOML or preset name for the map (default: the paper's
             Motor-B, Config-A).
-        out_dir: Output folder (created; files replaced only on success).
-        progress: Callable receiving one line per step.
+        steps: Where each step is announced and timed.
+        force: Report on a fit that `terrajax._cli_fit.fit_problems` rejects.
 
     Returns:
-        The results dictionary written to results.json.
+        The results (JSON-ready apart from NumPy arrays and non-finite
+        floats, which `terrajax._cli_common.json_safe` converts).
 
     Raises:
-        ReportError: bad input anywhere (nothing is written to `out_dir`).
+        ReportError: Bad input anywhere.
+        FitRejected: The fit is not trustworthy and `force` is False.
     """
     import terrajax as tj
-    from terrajax import _plots
     from terrajax._io import load_soil
 
-    step = _Progress(progress, 7)
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ReportError(f"--out {out_dir} exists and is not a folder")
     given_soil = load_soil(soil) if soil is not None else None
-    if rover is not None:
-        _load_rover(rover)  # validate now: nothing may fail half-way
+    map_rover = _load_rover(rover) if rover is not None else tj.rovers.ishigami2006("B", "A")
     use_default = not logs and given_soil is None
-    log_list = _load_logs(logs, step) if (logs or use_default) else []
+    log_list = _load_logs(logs, steps) if (logs or use_default) else []
     if not log_list:
-        step("no logs: using the given soil as is")
+        steps.step_skipped("no logs: using the given soil as is")
 
     with jax.enable_x64(True):
-        fit = _fit(log_list, given_soil, step) if log_list else None
+        fit, problems = (_fit(log_list, given_soil, steps, force) if log_list
+                         else (None, []))
         if fit is None:
-            step("no fit")
+            steps.step_skipped("no fit")
         fitted = _canonical(fit.soil if fit is not None else given_soil)
 
-        tmp = Path(tempfile.mkdtemp(prefix=".report-", dir=out_dir.parent if str(out_dir.parent)
-                                    else "."))
-        try:
-            ref_log = log_list[0] if log_list else None
-            wheel = (tj.Wheel(radius=ref_log.radius, width=ref_log.width) if ref_log is not None
-                     else tj.Wheel(radius=0.09, width=0.11))
-            load = float(np.median(np.asarray(ref_log.load)[np.asarray(ref_log.mask)])
-                         ) if ref_log is not None else 64.7
-            sweep = tj.sweep(fitted, wheel, load=np.array([load]), slip=np.linspace(0, 0.8, 41),
-                             slip_angle=np.radians(np.arange(0, 31, 5)))
-            data = None
-            if fit is not None:
-                d = fit.data
-                # Only the rows at the plotted load (the lines are for one load).
-                near = np.abs(np.asarray(d["load"]) / load - 1.0) < 0.05
-                data = {k: np.asarray(d[k])[near]
-                        for k in ("slip", "slip_angle", "drawbar_pull", "side_force")}
-            _plots.fig5(sweep, tmp / "fig5.png", data=data,
-                        title=f"fitted model (lines) and the log's rows (markers) at W = {load:.1f} N")
-            step("swept the fitted model (fig5.png)")
+        with steps.step("sweeping the fitted model (Fig. 5)"):
+            sweep = _sweep(fit, fitted, log_list[0] if log_list else None)
+        with steps.step("slope limits climbing and crossing, Earth and Moon",
+                        total=2 * (len(PAPER_TABLE2) + len(STEERING))) as tick:
+            climbing, crossing = [], []
+            for name, g in (("earth", tj.EARTH), ("moon", tj.MOON)):
+                climbing += _climbing_limits(fitted, name, g, tick)
+                crossing += _crossing_limits(fitted, name, g, tick)
+        with steps.step(f"traversability map, {len(SLOPES_DEG)} slopes x "
+                        f"{len(HEADINGS_DEG)} headings"):
+            tmap = tj.traversability_map(fitted, map_rover, np.radians(SLOPES_DEG),
+                                         np.radians(HEADINGS_DEG))
+            tmap = tj.TraversabilityMap(*(np.asarray(x) for x in tmap))
+        with steps.step("sensitivities and propagated uncertainty",
+                        total=len(PAPER_TABLE2) if fit is not None else None) as tick:
+            sensitivity = _sensitivities(fit, fitted, tick) if fit is not None else []
 
-            ctx = multiprocessing.get_context("spawn")  # never fork a process running XLA
-            with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
-                map_job = pool.submit(_map_job, {k: float(v) for k, v in fitted.as_dict().items()},
-                                      rover, str(tmp / "map.png"))
-                climbing, crossing = [], []
-                for name, g in (("earth", tj.EARTH), ("moon", tj.MOON)):
-                    climbing += _climbing_limits(fitted, name, g)
-                    crossing += _crossing_limits(fitted, name, g)
-                step("slope limits climbing and crossing, Earth and Moon")
-                tmap = map_job.result()
-            step("traversability map (map.png)")
-
-            sensitivity = _sensitivities(fit, fitted) if fit is not None else []
-            step("sensitivities and propagated uncertainty")
-
-            results = _assemble(fit, fitted, log_list, climbing, crossing, sensitivity, tmap)
-            (tmp / "results.json").write_text(json.dumps(results, indent=2, allow_nan=False))
-            md = _markdown(results)
-            (tmp / "report.md").write_text(md)
-            (tmp / "report.html").write_text(_html(md, tmp))
-            out_dir.mkdir(parents=True, exist_ok=True)
-            for f in tmp.iterdir():
-                shutil.move(str(f), out_dir / f.name)
-            step(f"wrote {out_dir}/report.html, report.md, results.json, fig5.png, map.png")
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+    results = _assemble(fit, fitted, log_list, climbing, crossing, sensitivity, tmap)
+    results["sweep"] = sweep
+    results["fit_problems"] = problems
+    results["map"]["rover"] = str(rover) if rover is not None else "ishigami2006 Motor-B Config-A"
     return results
 
 
-def _map_job(soil_fields: dict, rover_spec, png_path: str):
-    """The traversability map and its PNG, in a separate process.
+def run_report(logs=None, soil=None, rover=None, out_dir="report", *, quiet: bool = False,
+               force: bool = False) -> dict[str, Any]:
+    """Run the pipeline and write report.md, report.html, PNGs and results.json as one set.
 
-    The map's solver compiles for ~30 s while the main process compiles the
-    limit solvers: XLA compiles on one core, so two processes use both.
+    Args:
+        logs, soil, rover, force: As for `compute_report`.
+        out_dir: Output folder, checked before any work and replaced as a
+            whole only when everything succeeded.
+        quiet: No step lines and no progress indicator.
+
+    Returns:
+        The results dictionary (as written to results.json).
+
+    Raises:
+        ReportError, FitRejected: As `compute_report` (nothing is written).
+        terrajax._outdir.OutputError: `out_dir` cannot be written.
     """
-    import terrajax as tj
-    from terrajax import _plots
+    from ._report_render import render
 
-    with jax.enable_x64(True):
-        soil = _canonical(tj.Soil(**soil_fields))
-        rover = _load_rover(rover_spec) if rover_spec is not None else tj.rovers.ishigami2006("B", "A")
-        tmap = tj.traversability_map(soil, rover, np.radians(SLOPES_DEG), np.radians(HEADINGS_DEG))
-        _plots.traversability_map(tmap, png_path, title="binding criterion per slope × heading")
-        return tj.TraversabilityMap(*(np.asarray(x) for x in tmap))
+    with StagedOutput(out_dir) as stage:
+        if rover is not None:
+            _load_rover(rover)  # a bad rover fails now, not after the fit
+        steps = Steps(7, quiet=quiet)
+        results = compute_report(logs, soil, rover, steps=steps, force=force)
+        with steps.step("writing report.html, report.md, results.json, fig5.png, map.png"):
+            results["timings_s"] = {label: round(t, 3) for label, t in steps.timings}
+            results = render(results, stage.path)
+    steps.print(f"wrote {stage.out}/report.html, report.md, results.json, fig5.png, map.png "
+                f"({time.perf_counter() - steps.t0:.1f} s in all)")
+    return results
 
 
 def _load_rover(spec):

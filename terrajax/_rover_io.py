@@ -21,7 +21,6 @@ Unknown keys are an error, never ignored.
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from . import rovers

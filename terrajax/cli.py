@@ -10,19 +10,18 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main"]
+from ._cli_common import CliError, FitRejected, global_flags
+from ._outdir import OutputError, StagedOutput
+from ._progress import Steps
+
+__all__ = ["main", "CliError"]
 
 DEG = math.pi / 180.0
-
-
-class CliError(Exception):
-    """A user-facing error: printed as one line, exit code 2."""
 
 
 def _float_range(lo: float, hi: float, steps: int) -> np.ndarray:
@@ -36,7 +35,8 @@ def _add_soil_wheel_args(p: argparse.ArgumentParser) -> None:
                    help="soil preset name or TOML file (e.g. from `terrajax fit`)")
     p.add_argument("--radius", type=float, default=0.09, help="wheel radius, m")
     p.add_argument("--width", type=float, default=0.11, help="wheel width, m")
-    p.add_argument("--wheel", default=None, help="wheel TOML (radius_m, width_m); overrides --radius/--width")
+    p.add_argument("--wheel", default=None,
+                   help="wheel TOML (radius_m, width_m); overrides --radius/--width")
 
 
 def _soil_and_wheel(args):
@@ -79,26 +79,28 @@ def cmd_sweep(args) -> int:
     from terrajax import _plots
     from terrajax._io import soil_from_mapping
 
-    cfg = _sweep_config(args)
-    soil, wheel = _soil_and_wheel(args)
-    if getattr(args, "soil_table", None) is not None:
-        soil = soil_from_mapping(args.soil_table, where=f"{args.config} [soil]")
-    slips = _float_range(cfg["slip_min"], cfg["slip_max"], int(cfg["slip_steps"]))
-    angles = _float_range(cfg["angle_min_deg"], cfg["angle_max_deg"], int(cfg["angle_steps"]))
-    out = Path(args.out)
-    print(f"sweep: {len(slips)} slips x {len(angles)} slip angles at load {cfg['load']} N, "
-          f"wheel r={wheel.radius} m b={wheel.width} m", flush=True)
-    result = tj.sweep(soil, wheel, load=np.array([float(cfg["load"])]), slip=slips,
-                      slip_angle=angles * DEG)
-    out.mkdir(parents=True, exist_ok=True)
-    csv_path = out / "sweep.csv"
-    write_sweep_csv(csv_path, result)
-    png_path = out / "fig5.png"
-    _plots.fig5(result, png_path, title=f"{args.soil}, r={wheel.radius} m, b={wheel.width} m, "
-                f"W={cfg['load']} N")
+    with StagedOutput(args.out) as stage:  # --out is checked before any work
+        cfg = _sweep_config(args)
+        soil, wheel = _soil_and_wheel(args)
+        if getattr(args, "soil_table", None) is not None:
+            soil = soil_from_mapping(args.soil_table, where=f"{args.config} [soil]")
+        slips = _float_range(cfg["slip_min"], cfg["slip_max"], int(cfg["slip_steps"]))
+        angles = _float_range(cfg["angle_min_deg"], cfg["angle_max_deg"],
+                              int(cfg["angle_steps"]))
+        steps = Steps(2, quiet=args.quiet)
+        with steps.step(f"sweep: {len(slips)} slips x {len(angles)} slip angles at load "
+                        f"{cfg['load']} N, wheel r={wheel.radius} m b={wheel.width} m"):
+            result = tj.sweep(soil, wheel, load=np.array([float(cfg["load"])]), slip=slips,
+                              slip_angle=angles * DEG)
+        with steps.step("writing sweep.csv and fig5.png"):
+            write_sweep_csv(stage.path / "sweep.csv", result)
+            _plots.fig5(result, stage.path / "fig5.png",
+                        title=f"{args.soil}, r={wheel.radius} m, b={wheel.width} m, "
+                              f"W={cfg['load']} N")
     failed = int(np.sum(np.asarray(result.status) != 0))
-    print(f"wrote {csv_path} ({int(np.prod(result.shape))} rows) and {png_path}"
-          + (f"; {failed} points failed (see status column)" if failed else ""))
+    print(f"wrote {stage.out / 'sweep.csv'} ({int(np.prod(result.shape))} rows) and "
+          f"{stage.out / 'fig5.png'}" + (f"; {failed} points failed (see status column)"
+                                          if failed else ""))
     return 0
 
 
@@ -128,10 +130,14 @@ def write_sweep_csv(path: Path, result) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="terrajax", description=__doc__.splitlines()[0])
+    """The `terrajax` argument parser with every subcommand."""
+    parser = argparse.ArgumentParser(prog="terrajax", description=__doc__.splitlines()[0],
+                                     parents=[global_flags(suppress=False)])
     sub = parser.add_subparsers(dest="command", required=True)
+    # The global flags are accepted after the command name too.
+    parents = [global_flags(suppress=True)]
 
-    p = sub.add_parser("sweep", help="grid sweep of one wheel; CSV + Fig. 5 PNG")
+    p = sub.add_parser("sweep", help="grid sweep of one wheel; CSV + Fig. 5 PNG", parents=parents)
     _add_soil_wheel_args(p)
     p.add_argument("--load", type=float, default=64.7, help="normal load, N")
     p.add_argument("--slip-min", type=float, default=0.0)
@@ -143,47 +149,54 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None,
                    help="TOML with optional [sweep] (keys as the flags, underscores), "
                         "[soil] and [wheel] tables")
-    p.add_argument("--out", default="sweep_out", help="output folder")
+    p.add_argument("--out", default="sweep_out",
+                   help="output folder (replaced as a whole when the command succeeds)")
     p.set_defaults(func=cmd_sweep)
 
-    for register in _EXTRA_COMMANDS:
-        register(sub)
+    from . import _cli_fit, _cli_limits, _cli_report
+
+    for module in (_cli_fit, _cli_limits, _cli_report):
+        module.register(sub, parents)
     return parser
 
 
-_EXTRA_COMMANDS: list = []
-
-from . import _cli_fit  # noqa: E402
-_EXTRA_COMMANDS.append(_cli_fit.register)
-from . import _cli_limits  # noqa: E402
-_EXTRA_COMMANDS.append(_cli_limits.register)
-from . import _cli_report  # noqa: E402
-_EXTRA_COMMANDS.append(_cli_report.register)
-
-
-#: XLA options for the command-line runs, which are dominated by compilation
-#: (each command compiles its solvers once and runs them briefly): lower LLVM
-#: optimisation cuts compile time by ~30-40 % for ~25 % slower kernels. Used
-#: only when the user has not set XLA_FLAGS; benchmarks never use them.
-FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+def _message(err: BaseException) -> str:
+    # No traceback for a user error. A log error lists its problems one per
+    # line; everything else is one line.
+    if isinstance(err, KeyError) and err.args:
+        return str(err.args[0])
+    if isinstance(err, OSError) and err.strerror:
+        return f"{err.filename}: {err.strerror}" if err.filename else err.strerror
+    return str(err).strip() or type(err).__name__
 
 
 def main(argv: list[str] | None = None) -> int:
-    # Before JAX creates its backend (importing terrajax does not).
-    os.environ.setdefault("XLA_FLAGS", FAST_COMPILE_FLAGS)
+    """Run one command; return its exit status.
+
+    Exit status: 0 success; 1 a fit that ran but is not trustworthy (nothing
+    written without `--force`); 2 a user error (bad input, unwritable
+    `--out`), printed as one line without a traceback; 130 interrupted.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     import jax
 
+    from ._cli_cache import compilation_cache
+
     try:
         # The application computes in float64 (scoped: the library never
         # changes the global JAX configuration).
-        with jax.enable_x64(True):
+        with compilation_cache(args.no_cache), jax.enable_x64(True):
             return int(args.func(args) or 0)
-    except (CliError, ValueError, KeyError, FileNotFoundError, RuntimeError) as err:
-        msg = err.args[0] if isinstance(err, KeyError) and err.args else err
-        print(f"terrajax {args.command}: error: {msg}", file=sys.stderr)
+    except FitRejected as err:
+        print(f"terrajax {args.command}: {err}", file=sys.stderr)
+        return 1
+    except (CliError, OutputError, ValueError, KeyError, OSError, RuntimeError) as err:
+        print(f"terrajax {args.command}: error: {_message(err)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"terrajax {args.command}: interrupted; --out left as it was", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

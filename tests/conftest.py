@@ -1,16 +1,32 @@
-"""Test configuration: float64 everywhere (the library never sets this itself).
+"""Test configuration: float64 everywhere, and a persistent compilation cache.
 
-The suite is dominated by XLA compilation (every test compiles its own
-solvers), so it uses the same fast-compile options as the command-line
-application unless XLA_FLAGS is already set; no test asserts a timing.
+The library never sets either itself. The suite is dominated by XLA
+compilation (every test compiles its own solvers), so it keeps JAX's
+persistent compilation cache in the checkout (`.jax_cache/`, ignored by git):
+a second run of the suite loads what the first compiled. Kernels run at full
+optimisation (no XLA_FLAGS); no test asserts a timing. Command-line tests
+that start `terrajax` processes point them at the same folder
+(`TERRAJAX_CACHE_DIR`, see `cache_env`).
 """
 
 import os
+from pathlib import Path
 
-from terrajax.cli import FAST_COMPILE_FLAGS
+import jax
+import pytest
 
-os.environ.setdefault("XLA_FLAGS", FAST_COMPILE_FLAGS)
-
-import jax  # noqa: E402
+CACHE_DIR = Path(__file__).resolve().parent.parent / ".jax_cache"
 
 jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_compilation_cache_dir", str(CACHE_DIR))
+# As the command line (terrajax/_cli_cache.py): JAX's 1 s default would skip
+# many of the project's 0.5-1 s compilations.
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+@pytest.fixture
+def cache_env():
+    """Environment for a `terrajax` subprocess that shares the suite's cache."""
+    env = dict(os.environ, TERRAJAX_CACHE_DIR=str(CACHE_DIR))
+    env.pop("TERRAJAX_NO_CACHE", None)
+    return env

@@ -2,12 +2,15 @@
 
 import csv
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import terrajax as tj
 from terrajax import cli
+
+SMALL_LOG = Path(__file__).resolve().parent.parent / "fitting/data/cmu_k10mini/smooth.csv"
 
 
 def test_sweep_writes_csv_and_png(tmp_path):
@@ -49,3 +52,167 @@ def test_limits_prints_table_and_map(tmp_path, capsys):
     expected = tj.max_slope(tj.soils.get("ishigami2006-regolith"),
                             tj.rovers.ishigami2006("A", "A", cg_shift=0.03))
     assert f"{np.degrees(float(expected.slope)):.2f}" in text
+
+
+# --------------------------------------------------------------------------- flags, --out
+
+
+def test_global_flags_before_or_after_the_command():
+    parser = cli.build_parser()
+    for argv in (["--no-cache", "-q", "sweep"], ["sweep", "--no-cache", "--quiet"]):
+        args = parser.parse_args(argv)
+        assert args.no_cache is True and args.quiet is True, argv
+    args = parser.parse_args(["limits"])
+    assert args.no_cache is False and args.quiet is False
+
+
+@pytest.mark.parametrize("command", [["sweep"], ["limits"], ["report"],
+                                     ["fit", str(SMALL_LOG)]])
+def test_unwritable_out_fails_first_in_one_line(tmp_path, capsys, command):
+    afile = tmp_path / "taken"
+    afile.write_text("not a folder")
+    for out, why in ((afile, "exists and is not a folder"), (afile / "sub", "is not a folder")):
+        assert cli.main(command + ["--out", str(out)]) == 2
+        captured = capsys.readouterr()
+        assert captured.err.count("\n") == 1 and why in captured.err
+        assert "Traceback" not in captured.err
+        assert captured.out == ""  # not one step started: the check came before any work
+    assert afile.read_text() == "not a folder"
+
+
+def _tiny_log(folder, rows):
+    log = folder / "tiny.csv"
+    log.write_text("slip,slip_angle_deg,load_n,drawbar_pull_n\n"
+                   + "".join(f"{0.1 * (i + 1)},0,50,{3 + i}\n" for i in range(rows)))
+    (folder / "tiny.toml").write_text("radius_m = 0.09\nwidth_m = 0.11\n")
+    return log
+
+
+def test_fit_with_fewer_rows_than_parameters_is_a_user_error(tmp_path, capsys):
+    log = _tiny_log(tmp_path, 3)
+    out = tmp_path / "fit"
+    assert cli.main(["fit", str(log), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "3 rows selected, fewer than the 9 free parameters" in err
+    assert not out.exists() and [p.name for p in tmp_path.iterdir() if "fit." in p.name] == []
+
+
+def test_fit_problems_judged_on_the_numbers():
+    from types import SimpleNamespace
+
+    from terrajax._cli_fit import MAX_REDUCED_CHI2, fit_problems
+
+    good = SimpleNamespace(converged=True, message="converged in 9 iterations", cost=3.0,
+                           reduced_chi2=1.1, failed_rows=0, n_rows=40)
+    assert fit_problems(good) == []
+    # "Converged" at a non-finite cost (a fit that failed everywhere) is rejected.
+    inf = SimpleNamespace(**{**vars(good), "cost": math.inf, "reduced_chi2": math.inf})
+    assert any("cost is inf" in p for p in fit_problems(inf))
+    absurd = SimpleNamespace(**{**vars(good), "reduced_chi2": 2 * MAX_REDUCED_CHI2})
+    assert any("chi2/dof = 200 > 100" in p for p in fit_problems(absurd))
+    stuck = SimpleNamespace(**{**vars(good), "converged": False, "message": "100 iterations"})
+    assert fit_problems(stuck) == ["did not converge (100 iterations)"]
+
+
+# --------------------------------------------------------------------------- progress
+
+
+class _Tty:
+    def __init__(self):
+        self.parts = []
+
+    def write(self, text):
+        self.parts.append(text)
+
+    def flush(self):
+        pass
+
+    def isatty(self):
+        return True
+
+
+def test_progress_live_only_on_a_terminal_and_not_quiet(capsys):
+    import time
+
+    from terrajax._progress import Steps
+
+    tty = _Tty()
+    steps = Steps(2, stream=tty)
+    with steps.step("counting", total=3) as tick:
+        for _ in range(3):
+            tick.advance()
+        time.sleep(0.6)  # the indicator redraws every 0.25 s
+    text = "".join(tty.parts)
+    assert "\r\033[K[1/2] counting  3/3" in text
+    assert text.endswith("[1/2] counting (0.6 s)\n")
+    steps = Steps(1)  # stdout captured by pytest: not a terminal
+    with steps.step("piped") as tick:
+        tick.done("piped, done")
+        time.sleep(0.3)
+    assert capsys.readouterr().out == "[1/1] piped, done (0.3 s)\n"
+    quiet = _Tty()
+    with Steps(1, quiet=True, stream=quiet).step("silent"):
+        time.sleep(0.3)
+    assert quiet.parts == []
+
+
+# --------------------------------------------------------------------------- cache
+
+
+def test_cache_location_rules(tmp_path):
+    from terrajax._cli_cache import default_cache_dir, resolve_cache_dir
+
+    home = Path.home()
+    assert default_cache_dir({}) == home / ".cache" / "terrajax"
+    assert default_cache_dir({"XDG_CACHE_HOME": "/x/cache"}) == Path("/x/cache/terrajax")
+    assert default_cache_dir({"XDG_CACHE_HOME": "relative"}) == home / ".cache" / "terrajax"
+    assert resolve_cache_dir(True, {"TERRAJAX_CACHE_DIR": "/c"}) is None
+    assert resolve_cache_dir(False, {"TERRAJAX_NO_CACHE": "1"}) is None
+    assert resolve_cache_dir(False, {"TERRAJAX_NO_CACHE": "0"}, None) == default_cache_dir({})
+    assert resolve_cache_dir(False, {"TERRAJAX_CACHE_DIR": "/c"}, "/jax") == Path("/c")
+    assert resolve_cache_dir(False, {}, "/jax") == Path("/jax")
+
+
+def test_cli_restores_the_callers_jax_configuration(tmp_path):
+    import jax
+
+    before = (jax.config.jax_compilation_cache_dir, jax.config.jax_enable_compilation_cache,
+              jax.config.jax_persistent_cache_min_compile_time_secs)
+    assert cli.main(["--no-cache", "sweep", "--soil", "nope", "--out", str(tmp_path)]) == 2
+    assert cli.main(["sweep", "--soil", "nope", "--out", str(tmp_path)]) == 2
+    after = (jax.config.jax_compilation_cache_dir, jax.config.jax_enable_compilation_cache,
+             jax.config.jax_persistent_cache_min_compile_time_secs)
+    assert after == before
+
+
+def _sweep_process(out, env, *extra):
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "terrajax.cli", "sweep", "--slip-steps", "3", "--angle-steps",
+           "2", "--angle-max-deg", "10", "--out", str(out), *extra]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return (out / "sweep.csv").read_bytes()
+
+
+def test_second_process_reads_the_cache_and_gives_the_same_numbers(tmp_path, cache_env):
+    cache = tmp_path / "cache"
+    env = dict(cache_env, TERRAJAX_CACHE_DIR=str(cache))
+    first = _sweep_process(tmp_path / "a", env)
+    entries = {p.name: p.stat().st_mtime_ns for p in cache.iterdir()}
+    assert entries, "the first run wrote nothing to the cache"
+    second = _sweep_process(tmp_path / "b", env)
+    assert second == first
+    # Nothing recompiled: a compiled function would have been written again.
+    assert {p.name: p.stat().st_mtime_ns for p in cache.iterdir()} == entries
+
+
+def test_no_cache_writes_nothing(tmp_path, cache_env):
+    cache = tmp_path / "cache"
+    env = dict(cache_env, TERRAJAX_CACHE_DIR=str(cache))
+    _sweep_process(tmp_path / "a", env, "--no-cache")
+    assert not cache.exists() or not any(cache.iterdir())
+    env["TERRAJAX_NO_CACHE"] = "1"
+    _sweep_process(tmp_path / "b", env)
+    assert not cache.exists() or not any(cache.iterdir())

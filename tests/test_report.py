@@ -1,4 +1,4 @@
-"""`terrajax report` end to end (issue 6): files, numbers, and failure hygiene."""
+"""`terrajax report` end to end (issue 6): files, numbers, steps, and failure hygiene."""
 
 import json
 import math
@@ -9,11 +9,25 @@ import pytest
 import terrajax as tj
 from terrajax import cli
 
+
 @pytest.fixture(scope="module")
 def default_report(tmp_path_factory):
     out = tmp_path_factory.mktemp("rep") / "report"
+    (out / "left-over.txt").parent.mkdir()
+    (out / "left-over.txt").write_text("from an older run")
     assert cli.main(["report", "--out", str(out)]) == 0
     return out, json.loads((out / "results.json").read_text())
+
+
+@pytest.mark.slow
+def test_report_runs_in_process_step_by_step(default_report):
+    out, results = default_report
+    assert not (out / "left-over.txt").exists()  # the folder was replaced as a whole
+    assert [p.name for p in out.parent.iterdir()] == ["report"]  # no staging left
+    timings = results["timings_s"]
+    assert len(timings) == 6 and all(t >= 0 for t in timings.values())
+    assert any(label.startswith("traversability map") for label in timings)
+    assert "## Timings" in (out / "report.md").read_text()
 
 
 @pytest.mark.slow
@@ -81,4 +95,16 @@ def test_bad_input_stops_cleanly(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bad.csv" in err and "line 3" in err and "slip" in err
     assert not out.exists() or not any(out.iterdir())
-    assert not any(p.name.startswith(".report-") for p in tmp_path.iterdir())
+    assert not any(p.name.startswith("out.") for p in tmp_path.iterdir())  # no staging left
+
+
+def test_log_with_fewer_rows_than_parameters_stops_before_fitting(tmp_path, capsys):
+    log = tmp_path / "one.csv"
+    log.write_text("slip,slip_angle_deg,load_n,drawbar_pull_n\n0.1,0,50,3\n")
+    (tmp_path / "one.toml").write_text("radius_m = 0.09\nwidth_m = 0.11\n")
+    out = tmp_path / "out"
+    assert cli.main(["report", "--log", str(log), "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert "1 log row, fewer than the 9 fitted soil parameters" in captured.err
+    assert "fitting the soil" not in captured.out
+    assert not out.exists()

@@ -1,0 +1,113 @@
+"""The command line's persistent compilation cache (JAX's, on disk, per user).
+
+Each command compiles its solvers once and then runs them briefly, so most
+of a cold run is XLA compilation. The command line therefore enables JAX's
+persistent compilation cache: a second run loads the compiled executables
+instead of compiling them again. The library (`import terrajax`) never does
+this: process-wide configuration belongs to the application.
+
+Where (first that applies):
+
+1. `--no-cache`, or ``TERRAJAX_NO_CACHE=1`` in the environment: no cache
+   (nothing is read from or written to disk);
+2. ``TERRAJAX_CACHE_DIR``;
+3. a cache folder already configured in this process (by the program that
+   calls `terrajax.cli.main`, a test harness, or ``JAX_COMPILATION_CACHE_DIR``);
+4. ``$XDG_CACHE_HOME/terrajax``, else ``~/.cache/terrajax``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+
+__all__ = ["ENV_NO_CACHE", "ENV_CACHE_DIR", "MIN_COMPILE_TIME_S", "default_cache_dir",
+           "resolve_cache_dir", "compilation_cache"]
+
+ENV_NO_CACHE = "TERRAJAX_NO_CACHE"
+ENV_CACHE_DIR = "TERRAJAX_CACHE_DIR"
+
+#: Compilations shorter than this are not written: they cost less to redo
+#: than to load, and would only grow the folder. JAX's default (1 s) would
+#: leave out many of the project's 0.5-1 s kernels.
+MIN_COMPILE_TIME_S = 0.5
+
+_OPTIONS = ("jax_compilation_cache_dir", "jax_enable_compilation_cache",
+            "jax_persistent_cache_min_compile_time_secs")
+
+
+def default_cache_dir(env: Mapping[str, str] = os.environ) -> Path:
+    """``$XDG_CACHE_HOME/terrajax``, else ``~/.cache/terrajax``.
+
+    The XDG base-directory rules ignore a relative ``XDG_CACHE_HOME``, so this
+    does too.
+    """
+    base = env.get("XDG_CACHE_HOME", "")
+    root = Path(base) if base and os.path.isabs(base) else Path.home() / ".cache"
+    return root / "terrajax"
+
+
+def _truthy(value: str | None) -> bool:
+    return (value or "").strip().lower() not in ("", "0", "false", "no", "off")
+
+
+def resolve_cache_dir(no_cache: bool, env: Mapping[str, str] = os.environ,
+                      configured: str | None = None) -> Path | None:
+    """The cache folder the command line uses, or None for no cache.
+
+    Args:
+        no_cache: The `--no-cache` flag.
+        env: Environment variables.
+        configured: A cache folder already configured in this process.
+
+    Returns:
+        The folder (see the module docstring for the order), or None.
+    """
+    if no_cache or _truthy(env.get(ENV_NO_CACHE)):
+        return None
+    if env.get(ENV_CACHE_DIR):
+        return Path(env[ENV_CACHE_DIR]).expanduser()
+    if configured:
+        return Path(configured)
+    return default_cache_dir(env)
+
+
+@contextmanager
+def compilation_cache(no_cache: bool) -> Iterator[Path | None]:
+    """Enable (or disable) JAX's persistent cache for the duration of one command.
+
+    The previous settings come back afterwards, so that a program calling
+    `terrajax.cli.main` in-process keeps its own configuration.
+
+    Args:
+        no_cache: The `--no-cache` flag.
+
+    Yields:
+        The cache folder in use, or None.
+    """
+    import jax
+
+    saved = {name: getattr(jax.config, name) for name in _OPTIONS}
+    path = resolve_cache_dir(no_cache, os.environ, saved["jax_compilation_cache_dir"])
+    if path is not None:
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            # A cache is an optimisation: without one the command still works.
+            print(f"terrajax: warning: compilation cache off, cannot create {path} "
+                  f"({err.strerror or err})", file=sys.stderr)
+            path = None
+    try:
+        if path is None:
+            jax.config.update("jax_enable_compilation_cache", False)
+        else:
+            jax.config.update("jax_enable_compilation_cache", True)
+            jax.config.update("jax_compilation_cache_dir", str(path))
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
+        yield path
+    finally:
+        for name, value in saved.items():
+            jax.config.update(name, value)

@@ -1,0 +1,199 @@
+"""`terrajax report`, render half: results dictionary -> PNGs, results.json, Markdown, HTML.
+
+Pure output: every number comes from the dictionary that
+`terrajax._report.compute_report` returns, so the files can be re-rendered
+from a results.json without recomputing anything.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from ._cli_common import json_safe, write_json
+
+__all__ = ["render"]
+
+
+def render(results: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """Write fig5.png, map.png, results.json, report.md and report.html into `folder`.
+
+    Args:
+        results: From `compute_report` (NumPy arrays allowed).
+        folder: An existing (staging) folder.
+
+    Returns:
+        The results as written to results.json (plain, strict-JSON values).
+    """
+    from . import _plots
+
+    folder = Path(folder)
+    sw = results["sweep"]
+    # fig5 draws a `terrajax.Sweep`; rebuild its fields from the stored arrays.
+    sweep = SimpleNamespace(
+        coords={"slip": np.asarray(sw["slip"], float),
+                "slip_angle": np.radians(np.asarray(sw["slip_angle_deg"], float))},
+        drawbar_pull=np.asarray(sw["drawbar_pull_n"], float)[None],
+        side_force=np.asarray(sw["side_force_n"], float)[None],
+        torque=np.asarray(sw["torque_nm"], float)[None])
+    rows = None if sw.get("rows") is None else {k: np.asarray(v, float)
+                                                 for k, v in sw["rows"].items()}
+    _plots.fig5(sweep, folder / "fig5.png", data=rows,
+                title=f"fitted model (lines) and the log's rows (markers) at "
+                      f"W = {sw['load_n']:.1f} N")
+    m = results["map"]
+    max_slope = [math.nan if v is None else v for v in json_safe(m["max_slope_per_heading_deg"])]
+    _plots.map_figure(m["limit_code"], m["slopes_deg"], m["headings_deg"], max_slope,
+                      folder / "map.png", title=f"binding criterion per slope × heading "
+                      f"({m.get('rover', '')})", limits=m["limits"])
+    plain = json_safe(results)
+    write_json(folder / "results.json", plain)
+    md = _markdown(plain)
+    (folder / "report.md").write_text(md)
+    (folder / "report.html").write_text(_html(md, folder))
+    return plain
+
+
+def _img_tag(path: Path, alt: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode()
+    return (f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}" '
+            'style="max-width:100%">')
+
+
+def _n(value, spec: str, suffix: str = "") -> str:
+    """`value` formatted, or a dash where results.json holds null (not finite)."""
+    return "–" if value is None else f"{format(value, spec)}{suffix}"
+
+
+def _fit_lines(results: dict[str, Any]) -> list[str]:
+    fit = results["fit"]
+    lines = ["## Fitted soil", "", f"{fit['message']}; χ²/dof = {_n(fit['reduced_chi2'], '.3g')}, "
+             f"{fit['n_rows']} rows.", ""]
+    for problem in results.get("fit_problems") or []:
+        lines += [f"> **Fit rejected, reported on by request (--force):** {problem}", ""]
+    lines += ["| parameter | value | std. error | unit |", "|---|---|---|---|"]
+    for n in fit["names"]:
+        lines.append(f"| {n} | {_n(fit['values'][n], '.5g')} | {_n(fit['stderr'][n], '.3g')} "
+                     f"| {fit['units'][n]} |")
+    for note in fit.get("identifiability", []):
+        lines.append(f"\n> {note}")
+    if results.get("truth"):
+        lines += ["", "Soil that generated the synthetic log, for comparison: "
+                  + ", ".join(f"{k} = {v:.5g}" for k, v in results["truth"].items()), ""]
+    lines += ["", "Fit error per slip angle (RMS, % of load):", "",
+              "| slip angle | rows | drawbar pull | side force |", "|---|---|---|---|"]
+    for a in fit["per_angle"]:
+        lines.append(f"| {_n(a['slip_angle_deg'], '.0f', '°')} | {a['n']} | "
+                     f"{_n(a['rms_drawbar_pull_pct'], '.2f', ' %')} | "
+                     f"{_n(a['rms_side_force_pct'], '.2f', ' %')} |")
+    return lines + [""]
+
+
+def _limit_lines(results: dict[str, Any]) -> list[str]:
+    lines = ["## Slope climbing (Table 2 analogue)", "",
+             "| gravity | motor | config | model max slope | binding | mobility | "
+             "trafficability | tip-over | paper |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in results["climbing"]:
+        paper = f"{r['paper_deg']:.0f}° ({r['paper_limit']})" if r["paper_deg"] else "–"
+        lines.append(f"| {r['gravity']} | {r['motor']} | {r['config']} | "
+                     f"{_n(r['slope_deg'], '.1f', '°')} | {r['limit']} | "
+                     f"{_n(r['mobility_deg'], '.1f', '°')} | "
+                     f"{_n(r['trafficability_deg'], '.1f', '°')} | "
+                     f"{_n(r['tipover_deg'], '.1f', '°')} | {paper} |")
+    lines += ["", "## Slope traversing, Motor-B (Fig. 11 analogue)", "",
+              "| gravity | steering | model max slope | binding | paper |", "|---|---|---|---|---|"]
+    for r in results["crossing"]:
+        paper = f"{r['paper_deg']:.0f}°" if r["paper_deg"] else "–"
+        lines.append(f"| {r['gravity']} | {r['steering']} | {_n(r['slope_deg'], '.1f', '°')} | "
+                     f"{r['limit']} | {paper} |")
+    sens = results.get("sensitivity")
+    if sens and sens[0].get("deg_per_stderr"):
+        names = list(sens[0]["deg_per_stderr"])
+        lines += ["", "## Sensitivity of the climbing limit (Earth)", "",
+                  "Change of the maximum slope (deg) for a one-standard-error change of each "
+                  "fitted parameter (exact gradients), and the limit's standard error "
+                  "propagated from the fit covariance (linearised).", "",
+                  "| motor | config | " + " | ".join(names) + " | σ(max slope) |",
+                  "|---|---|" + "---|" * (len(names) + 1)]
+        for r in sens:
+            cells = " | ".join(_n(r["deg_per_stderr"][n], "+.3f") for n in names)
+            lines.append(f"| {r['motor']} | {r['config']} | {cells} | "
+                         f"±{_n(r['stderr_deg'], '.2f', '°')} |")
+    return lines
+
+
+def _markdown(results: dict[str, Any]) -> str:
+    lines = ["# terrajax slope-traversability report", ""]
+    lines += [f"Generated {results['generated']} by terrajax {results['version']} "
+              f"(jax {results['jax_version']}, {results['device']}). "
+              "Model: Ishigami et al. (2006) wheel-soil contact, SPEC.md.", ""]
+    lines += ["## Data", ""]
+    for lg in results["logs"]:
+        lines.append(f"- `{lg['source']}`: {lg['name']} — {lg['rows']} rows, wheel r = "
+                     f"{lg['radius_m']} m, b = {lg['width_m']} m"
+                     + (" **(synthetic data)**" if lg["synthetic"] else ""))
+    lines.append("")
+    if results.get("fit"):
+        lines += _fit_lines(results)
+    else:
+        lines += ["## Soil", "", "Given, not fitted: " + ", ".join(
+            f"{k} = {v:.5g}" for k, v in results["soil"].items()), ""]
+    lines += ["![Fig. 5 analogue](fig5.png)", ""] + _limit_lines(results)
+    lines += ["", f"## Traversability map ({results['map'].get('rover', '')}, Earth)", "",
+              "![traversability map](map.png)", "", "## Reading this report", "",
+              results["notes"], ""]
+    if results.get("timings_s"):
+        lines += ["## Timings", "", "Wall time per step of this run (compilation included; "
+                  "a warm compilation cache makes a second run faster):", "",
+                  "| step | s |", "|---|---|"]
+        lines += [f"| {label} | {t:.1f} |" for label, t in results["timings_s"].items()]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _html(markdown_text: str, folder: Path) -> str:
+    """A small self-contained HTML rendering (tables, headings, images inlined)."""
+    out, table = [], []
+
+    def flush_table():
+        if table:
+            rows = [r for r in table if not set(r.replace("|", "").strip()) <= set("-")]
+            cells = [[html.escape(c.strip()) for c in r.strip().strip("|").split("|")]
+                     for r in rows]
+            out.append("<table><tr>" + "".join(f"<th>{c}</th>" for c in cells[0]) + "</tr>"
+                       + "".join("<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>"
+                                 for row in cells[1:]) + "</table>")
+            table.clear()
+
+    for line in markdown_text.splitlines():
+        if line.startswith("|"):
+            table.append(line)
+            continue
+        flush_table()
+        if line.startswith("# "):
+            out.append(f"<h1>{html.escape(line[2:])}</h1>")
+        elif line.startswith("## "):
+            out.append(f"<h2>{html.escape(line[3:])}</h2>")
+        elif line.startswith("!["):
+            alt, src = line[2:].split("](")
+            out.append(_img_tag(folder / src.rstrip(")"), alt))
+        elif line.startswith("> "):
+            out.append(f"<blockquote>{html.escape(line[2:])}</blockquote>")
+        elif line.startswith("- "):
+            out.append(f"<li>{html.escape(line[2:])}</li>")
+        elif line.strip():
+            out.append(f"<p>{html.escape(line)}</p>")
+    flush_table()
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;line-height:1.4}"
+             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
+             "padding:3px 8px;text-align:right}blockquote{color:#a40}")
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>terrajax report</title>"
+            f"<style>{style}</style></head><body>{''.join(out)}</body></html>\n")
+
+
