@@ -189,6 +189,15 @@ class StagedOutput:
     def commit(self) -> None:
         """Swap the staged folder in place of `out` (see the module docstring)."""
         _fsync_tree(self.path)
+        # mkdtemp makes a private (0700) folder; give the set the mode the old
+        # folder had, else what a plain mkdir would give.
+        if self.out.is_dir():
+            mode = self.out.stat().st_mode & 0o7777
+        else:
+            umask = os.umask(0)
+            os.umask(umask)
+            mode = 0o777 & ~umask
+        os.chmod(self.path, mode)
         if not self.out.exists():
             os.rename(self.path, self.out)
         elif _exchange(self.path, self.out):

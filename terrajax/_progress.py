@@ -70,9 +70,13 @@ class Ticker:
     def _run(self) -> None:
         # Redraw a few times a second: often enough to look alive, rarely
         # enough to cost nothing next to the work.
+        last = None
         while not self._stop.wait(0.25):
-            self._stream.write(_CLEAR + self._line()[:200])
-            self._stream.flush()
+            line = self._line()[:200]
+            if line != last:
+                self._stream.write(_CLEAR + line)
+                self._stream.flush()
+                last = line
 
     def stop(self) -> None:
         """Stop redrawing and erase the live line."""

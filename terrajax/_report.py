@@ -18,7 +18,9 @@ they are staged beside `out_dir` and swapped in as one set
 from __future__ import annotations
 
 import math
+import sys
 import time
+import warnings
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -94,9 +96,12 @@ def _fit(logs, initial, steps, force):
     if n_rows < n_free:
         raise ReportError(f"{n_rows} log row{'s' if n_rows != 1 else ''}, fewer than the "
                           f"{n_free} fitted soil parameters ({', '.join(fitting.DEFAULT_FREE)})")
-    with steps.step("fitting the soil") as tick:
+    with steps.step("fitting the soil") as tick, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", fitting.IdentifiabilityWarning)
         result = fitting.fit_soil(logs if len(logs) > 1 else logs[0], initial=initial)
         tick.done(f"fitted soil: {result.message}; chi2/dof = {result.reduced_chi2:.3g}")
+    for w in caught:  # also in the report (fit.identifiability); one line each here
+        print(f"warning: {w.message}", file=sys.stderr)
     problems = fit_problems(result)
     if problems and not force:
         raise FitRejected("fit rejected: " + "; ".join(problems)

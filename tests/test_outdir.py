@@ -39,6 +39,11 @@ def test_new_set_replaces_old_set_whole(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["a.txt"]
     assert (out / "a.txt").read_text() == "new a"
     assert _siblings(out) == []
+    # The folder's mode is kept (not the staging folder's private 0700).
+    out.chmod(0o750)
+    with StagedOutput(out):
+        pass
+    assert out.stat().st_mode & 0o777 == 0o750 and not any(out.iterdir())
 
 
 def test_failure_leaves_old_set_and_no_staging(tmp_path):
