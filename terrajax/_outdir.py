@@ -9,6 +9,10 @@ exchange) it is two renames: the old folder aside to ``OUT.old-<pid>-...``,
 the new one into place; a kill between them leaves the old set aside, and the
 next run puts it back. Temporary folders left by a killed run (their process
 id no longer alive) are removed by the next run on the same `--out`.
+
+Because the whole folder is replaced, an existing `--out` must be one that
+terrajax wrote (it holds a `.terrajax-output` marker, or only output file
+names) or empty: `--out .` or `--out ~` is refused rather than deleted.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-__all__ = ["OutputError", "check_out", "StagedOutput", "clean_stale"]
+__all__ = ["MARKER", "OUTPUT_NAMES", "OutputError", "StagedOutput", "check_out", "clean_stale"]
 
 
 class OutputError(Exception):
@@ -40,7 +44,9 @@ def check_out(out) -> Path:
 
     Raises:
         OutputError: `out` is an existing non-folder, an ancestor is not a
-            folder, or the nearest existing ancestor is not writable.
+            folder, the nearest existing ancestor is not writable, `out` is
+            the working folder (or above it), or `out` holds files that no
+            terrajax run wrote (it would be replaced as a whole).
     """
     given = str(out)
     out = Path(out).expanduser()
@@ -58,7 +64,35 @@ def check_out(out) -> Path:
     # the folder that must be writable (not `out` itself).
     if not os.access(ancestor, os.W_OK | os.X_OK):
         raise OutputError(f"--out {given}: cannot write in {ancestor} (permission denied)")
+    cwd = Path.cwd()
+    if out == cwd or out in cwd.parents:
+        raise OutputError(f"--out {given}: is the working folder or above it; the output "
+                          "folder is replaced as a whole, so give a folder of its own")
+    if out.is_dir():
+        foreign = _foreign_entries(out)
+        if foreign:
+            raise OutputError(
+                f"--out {given}: holds files terrajax did not write ({', '.join(foreign[:3])}"
+                f"{', ...' if len(foreign) > 3 else ''}); the output folder is replaced as a "
+                "whole, so give a new or empty folder")
     return out
+
+
+#: Marks a folder as a terrajax output set, which the next run may replace.
+MARKER = ".terrajax-output"
+
+#: What the commands write; a folder holding only these (an output folder
+#: from a version before the marker) may be replaced too.
+OUTPUT_NAMES = frozenset({"sweep.csv", "fig5.png", "soil.toml", "fit.json", "fit.png",
+                          "map.png", "report.html", "report.md", "results.json", MARKER})
+
+
+def _foreign_entries(folder: Path) -> list[str]:
+    """Entries of `folder` that a terrajax run did not write (empty when replaceable)."""
+    names = sorted(os.listdir(folder))
+    if MARKER in names:
+        return []
+    return [n for n in names if n not in OUTPUT_NAMES]
 
 
 def _stage_pattern(out: Path) -> re.Pattern:
@@ -174,6 +208,9 @@ class StagedOutput:
             clean_stale(self.out)
             self.path = Path(tempfile.mkdtemp(prefix=f"{self.out.name}.tmp-{os.getpid()}-",
                                               dir=self.out.parent))
+            (self.path / MARKER).write_text(
+                "This folder was written by terrajax as one set; the next run with the same "
+                "--out replaces it as a whole.\n")
         except OSError as err:
             raise OutputError(f"--out {self.given}: cannot write there "
                               f"({err.strerror or err})") from None

@@ -325,7 +325,7 @@ def run_report(logs=None, soil=None, rover=None, out_dir="report", *, quiet: boo
         with steps.step("writing report.html, report.md, results.json, fig5.png, map.png"):
             results["timings_s"] = {label: round(t, 3) for label, t in steps.timings}
             results = render(results, stage.path)
-    steps.print(f"wrote {stage.out}/report.html, report.md, results.json, fig5.png, map.png "
+    print(f"wrote {stage.out}/report.html, report.md, results.json, fig5.png, map.png "
                 f"({time.perf_counter() - steps.t0:.1f} s in all)")
     return results
 

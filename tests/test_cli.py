@@ -35,7 +35,7 @@ def test_errors_are_one_line_with_exit_code_2(tmp_path, capsys):
     assert err.count("\n") == 0 and "no-such-soil" in err
     bad = tmp_path / "bad.toml"
     bad.write_text("[sweep]\nslips = 3\n")
-    assert cli.main(["sweep", "--config", str(bad), "--out", str(tmp_path)]) == 2
+    assert cli.main(["sweep", "--config", str(bad), "--out", str(tmp_path / "out")]) == 2
     assert "unknown [sweep] key 'slips'" in capsys.readouterr().err
 
 

@@ -12,15 +12,16 @@ from pathlib import Path
 
 import pytest
 
-from terrajax._outdir import OutputError, StagedOutput, check_out, clean_stale
+from terrajax._outdir import MARKER, OutputError, StagedOutput, check_out, clean_stale
 
 ROOT = Path(__file__).resolve().parent.parent
 SMALL_LOG = ROOT / "fitting" / "data" / "cmu_k10mini" / "smooth.csv"
 
 
 def _snapshot(folder: Path) -> dict[str, str]:
+    """Content hash per output file (the marker is the same in every set)."""
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.iterdir())}
+            for p in sorted(folder.iterdir()) if p.name != MARKER}
 
 
 def _siblings(out: Path) -> list[str]:
@@ -36,14 +37,14 @@ def test_new_set_replaces_old_set_whole(tmp_path):
         assert stage.path.parent == tmp_path and stage.path != out
         assert (out / "a.txt").read_text() == "old a"  # old set untouched while staging
         (stage.path / "a.txt").write_text("new a")
-    assert sorted(p.name for p in out.iterdir()) == ["a.txt"]
+    assert sorted(p.name for p in out.iterdir()) == [MARKER, "a.txt"]
     assert (out / "a.txt").read_text() == "new a"
     assert _siblings(out) == []
     # The folder's mode is kept (not the staging folder's private 0700).
     out.chmod(0o750)
     with StagedOutput(out):
         pass
-    assert out.stat().st_mode & 0o777 == 0o750 and not any(out.iterdir())
+    assert out.stat().st_mode & 0o777 == 0o750 and _snapshot(out) == {}
 
 
 def test_failure_leaves_old_set_and_no_staging(tmp_path):
@@ -66,6 +67,26 @@ def test_out_checked_up_front(tmp_path):
         check_out(afile / "sub" / "out")
     assert check_out(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"
     assert not (tmp_path / "new").exists()  # checking creates nothing
+
+
+def test_a_folder_terrajax_did_not_write_is_never_replaced(tmp_path, monkeypatch):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("years of work")
+    with pytest.raises(OutputError, match="holds files terrajax did not write"):
+        StagedOutput(mine)
+    monkeypatch.chdir(mine)
+    for spec in (".", str(tmp_path)):
+        with pytest.raises(OutputError, match="working folder"):
+            check_out(spec)
+    assert (mine / "thesis.tex").read_text() == "years of work"
+    legacy = tmp_path / "old_fit"  # written before the marker existed
+    legacy.mkdir()
+    (legacy / "fit.json").write_text("{}")
+    assert check_out(legacy) == legacy
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert check_out(empty) == empty
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root may write into a read-only folder")

@@ -13,7 +13,8 @@ from terrajax import cli
 @pytest.fixture(scope="module")
 def default_report(tmp_path_factory):
     out = tmp_path_factory.mktemp("rep") / "report"
-    (out / "left-over.txt").parent.mkdir()
+    out.mkdir()  # an older run's set, with a file this run does not write
+    (out / ".terrajax-output").write_text("")
     (out / "left-over.txt").write_text("from an older run")
     assert cli.main(["report", "--out", str(out)]) == 0
     return out, json.loads((out / "results.json").read_text())
