@@ -3,7 +3,10 @@
 Application layer: imports `fitting` lazily (inside the command), so that
 `import terrajax` never pulls it in. Writes the fitted soil as TOML (loadable
 by every other command through `--soil`), the full result as JSON and a PNG
-of measured vs fitted drawbar pull and side force against slip per slip angle.
+of measured vs fitted drawbar pull and side force against slip per slip angle,
+as one set (`soil.toml`, `fit.json`, `fit.png` in `--out`, swapped in whole).
+A fit that is not trustworthy (`fit_problems`) exits with status 1 and
+writes nothing unless `--force`.
 """
 
 from __future__ import annotations

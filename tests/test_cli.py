@@ -1,6 +1,7 @@
 """Command-line entry points: outputs exist, numbers match the API, errors are one line."""
 
 import csv
+import json
 import math
 from pathlib import Path
 
@@ -216,3 +217,25 @@ def test_no_cache_writes_nothing(tmp_path, cache_env):
     env["TERRAJAX_NO_CACHE"] = "1"
     _sweep_process(tmp_path / "b", env)
     assert not cache.exists() or not any(cache.iterdir())
+
+
+@pytest.mark.slow
+def test_fit_of_random_numbers_is_rejected_and_writes_nothing(tmp_path, capsys):
+    rng = np.random.default_rng(14)
+    log = tmp_path / "noise.csv"
+    rows = [f"{s:.4f},{b:.1f},{w:.2f},{fx:.3f},{fy:.3f}"
+            for s, b, w, fx, fy in zip(rng.uniform(0, 0.8, 60), rng.choice([0.0, 10.0, 20.0], 60),
+                                       rng.uniform(40, 60, 60), rng.uniform(-40, 40, 60),
+                                       rng.uniform(-40, 40, 60))]
+    log.write_text("slip,slip_angle_deg,load_n,drawbar_pull_n,side_force_n\n"
+                   + "\n".join(rows) + "\n")
+    (tmp_path / "noise.toml").write_text("radius_m = 0.09\nwidth_m = 0.11\n")
+    out = tmp_path / "fit"
+    assert cli.main(["fit", str(log), "--starts", "1", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "fit rejected:" in err and "Nothing written" in err
+    assert not out.exists()
+    forced = tmp_path / "forced"
+    assert cli.main(["fit", str(log), "--starts", "1", "--force", "--out", str(forced)]) == 1
+    assert json.loads((forced / "fit.json").read_text())["accepted"] is False
+    assert "REJECTED" in (forced / "soil.toml").read_text()
