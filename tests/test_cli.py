@@ -239,3 +239,19 @@ def test_fit_of_random_numbers_is_rejected_and_writes_nothing(tmp_path, capsys):
     assert cli.main(["fit", str(log), "--starts", "1", "--force", "--out", str(forced)]) == 1
     assert json.loads((forced / "fit.json").read_text())["accepted"] is False
     assert "REJECTED" in (forced / "soil.toml").read_text()
+
+
+def test_importing_changes_no_process_configuration():
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os, jax, terrajax, terrajax.cli, fitting\n"
+            "c = jax.config\n"
+            "print(os.environ.get('XLA_FLAGS'), c.jax_compilation_cache_dir, c.jax_enable_x64,\n"
+            "      c.jax_persistent_cache_min_compile_time_secs)")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("XLA_", "JAX_"))}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["None", "None", "False", "1.0"]

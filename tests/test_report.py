@@ -109,3 +109,51 @@ def test_log_with_fewer_rows_than_parameters_stops_before_fitting(tmp_path, caps
     assert "1 log row, fewer than the 9 fitted soil parameters" in captured.err
     assert "fitting the soil" not in captured.out
     assert not out.exists()
+
+
+def _results_with_gaps():
+    """A results dictionary as compute_report makes it, with non-finite numbers in it."""
+    nan, inf = float("nan"), float("inf")
+    slopes, heads = np.arange(0.0, 4.0), np.arange(0.0, 361.0, 90.0)
+    limit = dict(gravity="earth", motor="A", config="A", slope_deg=nan, limit="trafficability",
+                 mobility_deg=6.9, trafficability_deg=nan, tipover_deg=45.0, slip=0.1,
+                 loads_n=[1.0] * 4, torques_nm=[0.1] * 4, paper_deg=14.0, paper_limit="mobility")
+    return dict(
+        generated="now", version=tj.__version__, jax_version="x", device="cpu",
+        logs=[dict(source="a.csv", name="a", rows=20, radius_m=0.09, width_m=0.11,
+                   synthetic=False)],
+        truth=None,
+        fit=dict(message="converged in 1 iterations", converged=True, iterations=1,
+                 reduced_chi2=inf, n_rows=20, names=["c"], values={"c": 800.0},
+                 stderr={"c": inf}, units={"c": "Pa"}, identifiability=[], correlation=[[1.0]],
+                 per_angle=[dict(slip_angle_deg=0.0, n=20, rms_drawbar_pull_pct=nan,
+                                 rms_side_force_pct=None)]),
+        fit_problems=["the cost is inf"],
+        soil={k: float(v) for k, v in tj.soils.get("ishigami2006-regolith").as_dict().items()},
+        climbing=[limit], crossing=[dict(gravity="earth", steering="none", slope_deg=nan,
+                                         limit="trafficability", paper_deg=15.0)],
+        sensitivity=[dict(motor="A", config="A", gradient_deg_per_unit={"c": nan},
+                          deg_per_stderr={"c": None}, stderr_deg=nan)],
+        map=dict(slopes_deg=slopes, headings_deg=heads, rover="test rover",
+                 limit_code=np.full((4, 5), 3), limits=list(tj.LIMITS),
+                 max_slope_per_heading_deg=[nan] * 5),
+        notes="notes", timings_s={"fitting the soil": 1.25},
+        sweep=dict(load_n=50.0, slip=np.linspace(0, 0.8, 3), slip_angle_deg=np.array([0.0, 5.0]),
+                   drawbar_pull_n=np.ones((3, 2)), side_force_n=np.zeros((3, 2)),
+                   torque_nm=np.ones((3, 2)), status=np.zeros((3, 2), int), rows=None))
+
+
+def test_render_writes_strict_json_and_marks_a_forced_fit(tmp_path):
+    from terrajax._report_render import render
+
+    plain = render(_results_with_gaps(), tmp_path)
+    text = (tmp_path / "results.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == plain and plain["climbing"][0]["slope_deg"] is None
+    md = (tmp_path / "report.md").read_text()
+    assert "Fit rejected, reported on by request (--force):** the cost is inf" in md
+    assert "| earth | A | A | – | trafficability | 6.9° | – | 45.0° |" in md
+    assert "| fitting the soil | 1.2 |" in md or "| fitting the soil | 1.3 |" in md
+    for png in ("fig5.png", "map.png"):
+        assert (tmp_path / png).stat().st_size > 1000
+    assert (tmp_path / "report.html").read_text().count("data:image/png;base64,") == 2
