@@ -212,10 +212,8 @@ def test_second_process_reads_the_cache_and_gives_the_same_numbers(tmp_path, cac
 def test_no_cache_writes_nothing(tmp_path, cache_env):
     cache = tmp_path / "cache"
     env = dict(cache_env, TERRAJAX_CACHE_DIR=str(cache))
+    # One process (TERRAJAX_NO_CACHE=1 takes the same path: test_cache_location_rules).
     _sweep_process(tmp_path / "a", env, "--no-cache")
-    assert not cache.exists() or not any(cache.iterdir())
-    env["TERRAJAX_NO_CACHE"] = "1"
-    _sweep_process(tmp_path / "b", env)
     assert not cache.exists() or not any(cache.iterdir())
 
 
