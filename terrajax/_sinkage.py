@@ -54,13 +54,16 @@ CHUNK_STATES = 2048
 def residual_tolerance(dtype, nodes: int = DEFAULT_NODES) -> float:
     """Relative residual |F_z - W|/W that a successful solve meets.
 
-    float64: 1e-9 at the default level, 1e-12 at the reference grade
-    (nodes >= REFERENCE_NODES); float32: 2e-5, a few hundred ulp of the
+    The computed F_z(h) is continuous only to the quadrature's own error (a
+    breakpoint such as a j_x crossing appears or moves as h changes), so the
+    tolerance sits between that error and the level's contract: float64
+    5e-8 at the default level (contract 1e-7), 2e-11 at the reference grade
+    (nodes >= REFERENCE_NODES); float32 2e-5, a few hundred ulp of the
     quadrature sums.
     """
     if jnp.dtype(dtype) != jnp.float64:
         return 2e-5
-    return 1e-12 if nodes >= REFERENCE_NODES else 1e-9
+    return 2e-11 if nodes >= REFERENCE_NODES else 5e-8
 
 
 def _bekker_start(soil, wheel, load):
@@ -97,7 +100,9 @@ def _safeguarded_newton(f, y0, y_lo, y_hi, step_tol, max_steps):
         ok = (slope > 0) & (newton >= lo) & (newton <= hi) & jnp.isfinite(newton)
         y_new = jnp.where(ok, newton, fallback)
         now_pinned = below & (y >= y_hi)
-        small = ok & (jnp.abs(y_new - y) < step_tol)
+        # The step test trusts quadratic convergence only where the residual is
+        # itself small (a steep F_z near h -> r can take a tiny step far from the root).
+        small = ok & (jnp.abs(y_new - y) < step_tol) & (jnp.abs(value) < 3.0 * step_tol)
         y_new = jnp.where(done | now_pinned, y, y_new)
         return (y_new, lo, hi, hi_known, k + jnp.where(done, 0, 1),
                 done | small | now_pinned, pinned | (now_pinned & ~done))
@@ -154,7 +159,7 @@ def solve_sinkage(soil: Soil, wheel: Wheel, load, slip, slip_angle, gravity=9.80
     fixed = jax.lax.stop_gradient(params)
     y0, y_lo, y_hi = jax.lax.stop_gradient((y0, y_min.astype(dtype), y_max.astype(dtype)))
     # A step d leaves an error of order d^2 (quadratic convergence).
-    step_tol = np.sqrt(residual_tolerance(dtype, nodes)) * 0.5
+    step_tol = np.sqrt(residual_tolerance(dtype, nodes)) * 0.1
     y_star, converged, pinned, steps = _safeguarded_newton(
         make_residual(fixed, nodes), y0, y_lo, y_hi, step_tol, MAX_STEPS)
     status = jnp.where(pinned, RESULTS.load_exceeds_capacity,
