@@ -1,5 +1,13 @@
 """Soil parameter identification from single-wheel test logs."""
 
+from ._fit import DEFAULT_FREE as DEFAULT_FREE
+from ._fit import AngleStats as AngleStats
+from ._fit import FitOptions as FitOptions
+from ._fit import FitResult as FitResult
+from ._fit import IdentifiabilityWarning as IdentifiabilityWarning
+from ._fit import fit_soil as fit_soil
+from ._fit import fit_soil_batch as fit_soil_batch
+from ._log import DomainWarning as DomainWarning
 from ._log import LogError as LogError
 from ._log import LogMeta as LogMeta
 from ._log import ResidualScales as ResidualScales
@@ -13,10 +21,4 @@ from ._log import pad_logs as pad_logs
 from ._log import residual_scales as residual_scales
 from ._log import save_log as save_log
 from ._log import select as select
-from ._fit import DEFAULT_FREE as DEFAULT_FREE
-from ._fit import AngleStats as AngleStats
-from ._fit import FitResult as FitResult
-from ._fit import IdentifiabilityWarning as IdentifiabilityWarning
-from ._fit import fit_soil as fit_soil
-from ._fit import fit_soil_batch as fit_soil_batch
 from ._synth import synthesize as synthesize

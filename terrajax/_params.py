@@ -18,7 +18,15 @@ from typing import Any
 import jax
 import numpy as np
 
-__all__ = ["Soil", "Wheel", "is_concrete", "check_finite_array"]
+__all__ = ["Soil", "Wheel", "is_concrete", "check_finite_array", "ParameterTypeError"]
+
+
+class ParameterTypeError(TypeError, ValueError):
+    """A `Soil` or `Wheel` field is not a number or an array of numbers.
+
+    A TypeError by nature, and a ValueError too so that callers that report
+    bad user input (`except ValueError`) catch it with the range errors.
+    """
 
 
 def is_concrete(x: Any) -> bool:
@@ -41,6 +49,48 @@ def check_finite_array(name: str, value: Any) -> np.ndarray | None:
         first = arr[bad].flat[0] if arr.ndim else arr
         raise ValueError(f"{name} must be finite, got {float(first)!r}")
     return arr
+
+
+def _coerce(name: str, value: Any) -> Any:
+    """A field value as a number or array: lists/tuples/ints become float64.
+
+    Strings, None, booleans and other non-numeric values are rejected here,
+    naming the field, instead of failing later inside JAX (NumPy would even
+    turn "800" into 800.0). Tracers and JAX arrays pass through unchanged.
+
+    Raises:
+        ParameterTypeError: `value` is not numeric.
+    """
+    if isinstance(value, jax.core.Tracer) or isinstance(value, jax.Array):
+        return value
+    if isinstance(value, (bool, np.bool_)):
+        raise ParameterTypeError(f"{name} must be a number or an array of numbers, got "
+                                 f"the boolean {value!r}")
+    if isinstance(value, (int, np.integer)):
+        return float(value)
+    if isinstance(value, (float, np.floating)):
+        return value
+    if isinstance(value, (list, tuple, np.ndarray)):
+        try:
+            arr = np.asarray(value)
+        except ValueError as e:  # ragged nesting
+            raise ParameterTypeError(f"{name} must be a number or a rectangular array of "
+                                     f"numbers, got {value!r}: {e}") from None
+        if arr.dtype.kind in "iu":
+            return arr.astype(np.float64)
+        if arr.dtype.kind == "f":
+            return arr
+        raise ParameterTypeError(f"{name} must be a number or an array of numbers, got "
+                                 f"{value!r} (dtype {arr.dtype})")
+    raise ParameterTypeError(f"{name} must be a number or an array of numbers, got "
+                             f"{type(value).__name__} {value!r}")
+
+
+def _coerce_fields(obj) -> None:
+    """Replaces every field of a frozen dataclass by its `_coerce`d value."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        object.__setattr__(obj, f.name, _coerce(f"{type(obj).__name__}.{f.name}", value))
 
 
 def _pytree_dataclass(cls):
@@ -111,6 +161,7 @@ class Soil:
     lam: Any
 
     def __post_init__(self):
+        _coerce_fields(self)
         for f in dataclasses.fields(self):
             check_finite_array(f"Soil.{f.name}", getattr(self, f.name))
         _require("Soil.c", self.c, lambda v: v >= 0, ">= 0 Pa")
@@ -166,6 +217,7 @@ class Wheel:
     width: Any
 
     def __post_init__(self):
+        _coerce_fields(self)
         _require("Wheel.radius", self.radius, lambda v: v > 0, "> 0 m")
         _require("Wheel.width", self.width, lambda v: v > 0, "> 0 m")
 

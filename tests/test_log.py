@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import csv
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from fitting import (
+    DomainWarning,
     LogError,
     WheelLog,
     builtin_log,
@@ -54,7 +57,7 @@ def test_real_logs_load(name):
     path = builtin_log(name)
     assert path.exists() and path.with_suffix(".toml").exists()
     assert (path.parent / "LICENSE").exists()
-    log = load_log(path)
+    log = load_log(path, out_of_domain="keep")  # every row, as published
     assert log.n_rows == 189
     assert log.slip.shape == (189,) and log.mask.all()
     assert log.radius == 0.058 and log.width == 0.05
@@ -72,6 +75,45 @@ def test_real_logs_load(name):
         assert np.isfinite(getattr(log, field)).all(), field
     assert set(log.extra) == {"load_std_n", "carriage_speed_mm_s", "rim_speed_mm_s", "trial"}
     assert log.extra["trial"].shape == (189,)
+
+
+def _csv_rows_at_or_beyond_90_deg(path):
+    """(line, angle) of rows with |slip_angle_deg| >= 90, read with the csv module."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [(i + 2, float(r["slip_angle_deg"])) for i, r in enumerate(rows)
+            if abs(float(r["slip_angle_deg"])) >= 90.0]
+
+
+@pytest.mark.parametrize("name", ["cmu_k10mini/smooth", "cmu_k10mini/grouser"])
+def test_real_logs_drop_out_of_domain_rows_with_lines(name):
+    """Issue 14 #8: rows at slip angle >= 90 deg are reported and left out."""
+    path = builtin_log(name)
+    expected = _csv_rows_at_or_beyond_90_deg(path)
+    assert len(expected) > 0  # the published logs do hold such rows (up to 90.29 deg)
+    with pytest.warns(DomainWarning, match=rf"{len(expected)} of 189 rows left out") as rec:
+        log = load_log(path)
+    assert str(expected[0][0]) in str(rec[0].message)  # names the first line
+    assert log.n_rows == 189 - len(expected)
+    assert np.all(np.abs(log.slip_angle) < np.pi / 2)
+    assert [line for line, _ in log.meta.dropped] == [line for line, _ in expected]
+    assert log.meta.lines.shape == (log.n_rows,)
+    assert not set(log.meta.lines) & {line for line, _ in expected}
+    assert log.extra["trial"].shape == (log.n_rows,)
+    with pytest.raises(LogError, match="outside the model's domain") as e:
+        load_log(path, out_of_domain="error")
+    assert [p[0] for p in e.value.problems] == [line for line, _ in expected]
+    with pytest.raises(ValueError, match="out_of_domain"):
+        load_log(path, out_of_domain="ignore")
+
+
+def test_lines_follow_select(tmp_path):
+    path = write_log(tmp_path, f"{HEADER}\n0.1,0,20,1\n0.5,10,20,1\n\n0.7,95,20,1\n0.2,5,20,1\n")
+    with pytest.warns(DomainWarning, match="lines 5"):
+        log = load_log(path)
+    assert log.meta.lines.tolist() == [2, 3, 6]  # blank line 4 skipped, line 5 dropped
+    assert log.meta.dropped == ((5, "|slip angle| >= 90 deg is outside the model's domain"),)
+    assert select(log, slip_min=0.15).meta.lines.tolist() == [3, 6]
 
 
 def test_real_smooth_first_row_units():
@@ -150,10 +192,10 @@ def test_round_trip(tmp_path):
 
 
 def test_round_trip_real_and_padding_dropped(tmp_path):
-    log = load_log(builtin_log("cmu_k10mini/grouser"))
+    log = load_log(builtin_log("cmu_k10mini/grouser"), out_of_domain="keep")
     out = tmp_path / "g.csv"
     save_log(out, pad_log(log, 200))  # padding rows are not written
-    back = load_log(out)
+    back = load_log(out, out_of_domain="keep")
     assert back.n_rows == 189
     assert_arrays_equal(log, back)
     assert back.name == log.name

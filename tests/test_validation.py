@@ -83,3 +83,39 @@ def test_soil_toml_unknown_key(tmp_path):
         tj.load_soil(path)
     path.write_text('[soil]\npreset = "ishigami2006-regolith"\nphi_deg = 30.0\n')
     assert tj.load_soil(path).phi == pytest.approx(math.radians(30.0))
+
+
+# Issue 14 #5: friendly inputs to Soil and Wheel.
+
+
+@pytest.mark.parametrize("value, what", [("800", "str"), (None, "NoneType"), (True, "boolean"),
+                                         ([800.0, "x"], "dtype"), ({"c": 1}, "dict")])
+def test_soil_rejects_non_numeric_field_naming_it(value, what):
+    with pytest.raises(TypeError, match=rf"Soil\.c must be a number.*{what}"):
+        SOIL.replace(c=value)
+    with pytest.raises(ValueError, match=r"Soil\.c"):  # also a ValueError, for CLI handlers
+        SOIL.replace(c=value)
+
+
+def test_wheel_rejects_non_numeric_field_naming_it():
+    with pytest.raises(TypeError, match=r"Wheel\.width must be a number"):
+        tj.Wheel(radius=0.09, width="0.11")
+    with pytest.raises(TypeError, match=r"Wheel\.radius must be a number .*rectangular"):
+        tj.Wheel(radius=[[0.09, 0.1], [0.2]], width=0.11)
+
+
+def test_lists_tuples_and_ints_are_arrays():
+    soil = SOIL.replace(c=[800, 900], kc=1370)
+    assert isinstance(soil.c, np.ndarray) and soil.c.dtype == np.float64
+    assert soil.c.tolist() == [800.0, 900.0]
+    assert isinstance(soil.kc, float) and soil.kc == 1370.0
+    wheel = tj.Wheel(radius=(0.09, 0.09), width=[0.11, 0.2])
+    assert wheel.width.dtype == np.float64 and wheel.width.shape == (2,)
+    # range checks see the converted arrays and name the offending element's value
+    with pytest.raises(ValueError, match=r"Soil.c must be >= 0 Pa, got -1\.0"):
+        SOIL.replace(c=[800, -1])
+    # and the kernel treats them as the arrays they stand for
+    f_list = tj.wheel_forces(soil.replace(c=[800.0, 900.0]), WHEEL, 50.0, 0.2, 0.0)
+    f_ref = [float(tj.wheel_forces(SOIL.replace(c=c), WHEEL, 50.0, 0.2, 0.0).drawbar_pull)
+             for c in (800.0, 900.0)]
+    np.testing.assert_allclose(np.asarray(f_list.drawbar_pull), f_ref, rtol=1e-12)

@@ -1,0 +1,108 @@
+"""`FitOptions`: the settings shared by `fit_soil` and `fit_soil_batch`."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import terrajax as tj
+
+from ._logio import DOMAIN_MODES
+
+__all__ = ["FitOptions", "resolve_options"]
+
+
+@dataclasses.dataclass(frozen=True)
+class FitOptions:
+    """How a soil fit runs (everything except the data, start soil and free set).
+
+    Pass one to :func:`fitting.fit_soil` / :func:`fitting.fit_soil_batch` as
+    ``options=``, or give any field as a keyword (``fit_soil(log,
+    max_iter=40)``); keywords override the fields of ``options``.
+
+    Attributes:
+        starts: Number of starts (the initial soil plus spread copies of it,
+            half a unit apart in transformed space), or explicit start soils
+            (`terrajax.Soil`, preset names or TOML paths).
+        screen: Screening optimiser per start: ``"lm"`` (Levenberg-Marquardt,
+            starts screened one after another in the same compiled loop) or
+            ``"lbfgs"`` (optax L-BFGS, vmapped over starts).
+        screen_iter: Screening iterations per start (0: only the first start).
+        max_iter: Iteration limit of the final Levenberg-Marquardt run.
+        ftol: Relative cost-reduction tolerance (-).
+        xtol: Relative step tolerance in transformed space (-).
+        gtol: Absolute gradient tolerance in transformed space.
+        rel_floor: Residual sigma floor as a fraction of load (-), see
+            :func:`fitting.residual_scales`.
+        absolute_sigma: Trust the sigmas as absolute (no chi-square scaling
+            of the covariance).
+        gravity: Gravity, m/s^2.
+        nodes: Quadrature nodes per panel of the model.
+        chunk_size: Rows per chunk (-): the Jacobian is formed and reduced to
+            J^T J and J^T r one chunk at a time, so memory grows with the
+            chunk, not with the log. Logs up to this length are one chunk.
+        out_of_domain: Rows outside the model's domain (|slip angle| >= 90
+            deg): ``"drop"`` (default; left out with a
+            `fitting.DomainWarning` naming their lines) or ``"error"``
+            (ValueError). ``"keep"`` is treated as ``"drop"``: the model is
+            undefined there.
+        progress: Optional callback ``progress(iteration, cost)`` called from
+            the compiled loop at every final-stage iteration (`fit_soil`
+            only).
+    """
+
+    starts: int | Sequence[Any] = 4
+    screen: str = "lm"
+    screen_iter: int = 6
+    max_iter: int = 100
+    ftol: float = 1e-12
+    xtol: float = 1e-11
+    gtol: float = 1e-10
+    rel_floor: float = 0.02
+    absolute_sigma: bool = False
+    gravity: float = 9.80665
+    nodes: int = tj.DEFAULT_NODES
+    chunk_size: int = 256
+    out_of_domain: str = "drop"
+    progress: Callable[[int, float], None] | None = None
+
+    def __post_init__(self):
+        if self.screen not in ("lm", "lbfgs"):
+            raise ValueError(f"screen must be 'lm' or 'lbfgs', got {self.screen!r}")
+        if self.out_of_domain not in DOMAIN_MODES:
+            raise ValueError(f"out_of_domain must be one of {DOMAIN_MODES}, "
+                             f"got {self.out_of_domain!r}")
+        for name in ("screen_iter", "max_iter"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if int(self.chunk_size) < 1:
+            raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
+        if not self.rel_floor > 0:
+            raise ValueError(f"rel_floor must be > 0, got {self.rel_floor!r}")
+        if isinstance(self.starts, int) and self.starts < 1:
+            raise ValueError(f"starts must be >= 1, got {self.starts}")
+
+    def replace(self, **changes) -> FitOptions:
+        """A copy with the given fields replaced (validated)."""
+        return dataclasses.replace(self, **changes)
+
+
+_FIELDS = frozenset(f.name for f in dataclasses.fields(FitOptions))
+
+
+def resolve_options(options: FitOptions | None, overrides: Mapping[str, Any],
+                    func: str) -> FitOptions:
+    """`options` (default `FitOptions()`) with keyword overrides applied.
+
+    Raises:
+        TypeError: An override that is not a `FitOptions` field.
+    """
+    unknown = sorted(set(overrides) - _FIELDS)
+    if unknown:
+        raise TypeError(f"{func}() got unexpected keyword argument(s) {', '.join(unknown)}; "
+                        f"options are: {', '.join(sorted(_FIELDS))}")
+    opts = FitOptions() if options is None else options
+    if not isinstance(opts, FitOptions):
+        raise TypeError(f"options must be a fitting.FitOptions, got {type(opts).__name__}")
+    return opts.replace(**overrides) if overrides else opts

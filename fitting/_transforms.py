@@ -1,0 +1,92 @@
+"""Parameter transforms: the well-scaled, unconstrained space a fit works in.
+
+``log`` for positive moduli (kc, kphi, c, n, shear moduli, rho), a logistic
+map of phi onto (0, pi/2) and of a0 and lam onto (0, 1), and
+``a1 = min(a0, 1 - a0) tanh(u)``, so that every iterate is a valid soil.
+The kind of each free parameter is static (part of the compiled function);
+`kc` with a non-positive start is a scaled identity map (some published
+soils have kc < 0).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+import terrajax as tj
+
+__all__ = ["SOIL_FIELDS", "DEFAULT_FREE", "Spec", "kind_of", "inverse", "unpack", "physical"]
+
+SOIL_FIELDS: tuple[str, ...] = tuple(tj.soils.get("ishigami2006-regolith").as_dict())
+
+#: Parameters fitted when `free` is not given.
+DEFAULT_FREE: tuple[str, ...] = ("c", "phi", "kc", "kphi", "n", "kx0", "kx1", "ky0", "ky1")
+
+_LOG_FIELDS = ("c", "kc", "kphi", "n", "kx0", "kx1", "ky0", "ky1", "rho")
+#: Smallest start value of a log-transformed field (a zero start has no logarithm).
+LOG_FLOOR = dict(c=1.0, kc=1.0, kphi=1.0, n=0.05, kx0=1e-4, kx1=1e-4, ky0=1e-4, ky1=1e-4,
+                 rho=1.0)
+_HALF_PI = 0.5 * math.pi
+
+def kind_of(name: str, value: float) -> str:
+    """Transform kind of field `name` whose start value is `value` (SI)."""
+    if name in _LOG_FIELDS:
+        # kc may legitimately be negative: then a scaled identity map.
+        return "log" if (name != "kc" or value > 0) else "lin"
+    return {"phi": "phi", "a0": "unit", "lam": "unit", "a1": "a1"}[name]
+
+
+def _forward(kind: str, u, scale, a0):
+    """Physical value of transformed `u` (traceable)."""
+    if kind == "log":
+        return jnp.exp(u)
+    if kind == "lin":
+        return u * scale
+    if kind == "phi":
+        return _HALF_PI * jax.nn.sigmoid(u)
+    if kind == "unit":
+        return jax.nn.sigmoid(u)
+    return jnp.minimum(a0, 1.0 - a0) * jnp.tanh(u)  # a1
+
+
+def inverse(kind: str, p: float, scale: float, a0: float, name: str) -> float:
+    """Transformed value of the physical value `p` (SI); clipped into range."""
+    if kind == "log":
+        return math.log(max(p, LOG_FLOOR[name]))
+    if kind == "lin":
+        return p / scale
+    if kind in ("phi", "unit"):
+        t = p / _HALF_PI if kind == "phi" else p
+        t = min(max(t, 1e-9), 1.0 - 1e-9)
+        return math.log(t / (1.0 - t))
+    m = min(a0, 1.0 - a0)
+    return math.atanh(min(max(p / m, -1.0 + 1e-9), 1.0 - 1e-9))
+
+
+class Spec(NamedTuple):
+    """Static description of the parameter vector (hashable)."""
+
+    free: tuple[str, ...]
+    kinds: tuple[str, ...]
+
+
+def unpack(spec: Spec, u, scales, base: tj.Soil) -> tj.Soil:
+    """Soil with the free fields taken from the transformed vector `u`."""
+    vals = {}
+    for i, (name, kind) in enumerate(zip(spec.free, spec.kinds)):
+        if kind != "a1":
+            vals[name] = _forward(kind, u[i], scales[i], None)
+    a0 = vals.get("a0", base.a0)
+    for i, (name, kind) in enumerate(zip(spec.free, spec.kinds)):
+        if kind == "a1":
+            vals[name] = _forward(kind, u[i], scales[i], a0)
+    return base.replace(**vals)
+
+
+def physical(spec: Spec, u, scales, base: tj.Soil):
+    """Physical values (SI) of the free fields at `u`, as a (p,) array."""
+    soil = unpack(spec, u, scales, base)
+    return jnp.stack([jnp.asarray(getattr(soil, n), u.dtype) for n in spec.free])
