@@ -1,24 +1,40 @@
 """Benchmark: soil identification with fitting.fit_soil vs scipy.optimize.least_squares.
 
-Same model (SPEC §2-§5), same data, same weights, same transformed parameter
-space and same start on both sides; the SciPy route uses the vectorised NumPy
-model of `benchmarks.baselines.numpy_wheel_forces` with a finite-difference
-Jacobian (least_squares' default '2-point'), which is what one would write
-without automatic differentiation.
+Three parts, each with compile and run reported apart (compile = first call
+minus a warm call of the same shape):
 
-Data: a 126-row synthetic log (one wheel r = 0.09 m, b = 0.11 m; 9 slips x 7
-slip angles x 2 loads; 2 % noise), 8 free parameters (c, phi, K = kphi with
-kc = 0, n, kx0, kx1, ky0, ky1), start a factor ~2 away from the truth.
+* ``speed``: one 200-row synthetic log (one wheel r = 0.09 m, b = 0.11 m;
+  10 slips x 10 slip angles x 2 loads; 2 % noise), 8 free parameters (c,
+  phi, K = kphi with kc = 0, n, kx0, kx1, ky0, ky1), start a factor ~2 away
+  from the truth. `fit_soil` with 1 start and with the default 4 starts, and
+  a `fit_soil_batch` of 100 such logs (``--quick``: 20), against SciPy
+  `least_squares` on the same log, weights, transformed parameters and start,
+  with the vectorised NumPy model of `benchmarks.baselines.numpy_wheel_forces`
+  and a finite-difference Jacobian ('2-point', what one writes without
+  automatic differentiation). Issue 10 targets: one fit <= 0.2 s after
+  compile, >= 20x SciPy at the same final cost, 100-log batch <= 10 s.
+* ``jacobian``: one chunk's Jacobian by `jax.jacfwd` (what the fit uses)
+  against `jax.linearize` + `vmap` of the linear map.
+* ``memory``: 1e3, 1e4 and 1e5-row logs, each fitted in a fresh process
+  (peak RSS from `getrusage`), 1 start and a fixed number of iterations
+  (``--iters``, default 3) so that the time per iteration and the memory
+  bound are measured without waiting for convergence. Issue 14 target: a
+  100,000-row log within 1.5 GB peak RSS.
 
-Run: ``PYTHONPATH=. python3 benchmarks/bench_fit.py [--quick]``.
+Run: ``PYTHONPATH=. python3 benchmarks/bench_fit.py [--quick] [--part speed|jacobian|memory]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
 import statistics
+import subprocess
+import sys
 import time
+import warnings
 
 import jax
 import numpy as np
@@ -26,15 +42,15 @@ import numpy as np
 FREE = ("c", "phi", "kphi", "n", "kx0", "kx1", "ky0", "ky1")
 
 
-def _problem(n_logs: int):
+def _problem(n_logs: int, slips=None, angles=None, loads=(40.0, 70.0)):
     import fitting
     import terrajax as tj
 
     true = tj.soils.get("ishigami2006-regolith").replace(kc=0.0, kphi=814e3 + 1.37e3 / 0.11)
     wheel = tj.Wheel(0.09, 0.11)
-    slips = np.linspace(0.0, 0.8, 9)
-    angles = np.deg2rad(np.arange(0.0, 31.0, 5.0))
-    logs = [fitting.synthesize(true, wheel, slips, angles, [40.0, 70.0], noise=0.02, seed=s)
+    slips = np.linspace(0.0, 0.8, 10) if slips is None else slips
+    angles = np.deg2rad(np.linspace(0.0, 30.0, 10)) if angles is None else angles
+    logs = [fitting.synthesize(true, wheel, slips, angles, list(loads), noise=0.02, seed=s)
             for s in range(n_logs)]
     factors = dict(c=0.5, phi=0.75, kphi=2.0, n=0.6, kx0=2.0, kx1=0.5, ky0=2.0, ky1=0.5)
     start = true.replace(**{k: getattr(true, k) * f for k, f in factors.items()})
@@ -50,11 +66,10 @@ def _scipy_fit(log, start, wheel):
 
     sc = fitting.residual_scales(log)
     base = {k: float(v) for k, v in start.as_dict().items()}
-    log_fields = [f for f in FREE if f != "phi"]
 
     def unpack(u):
         soil = dict(base)
-        for f, v in zip(FREE, u):
+        for f, v in zip(FREE, u, strict=True):
             soil[f] = (0.5 * math.pi / (1.0 + math.exp(-v))) if f == "phi" else math.exp(v)
         return soil
 
@@ -67,85 +82,184 @@ def _scipy_fit(log, start, wheel):
 
     u0 = np.array([math.log(base[f] / (0.5 * math.pi - base[f])) if f == "phi"
                    else math.log(base[f]) for f in FREE])
-    assert set(log_fields) | {"phi"} == set(FREE)
     res = least_squares(residuals, u0, method="trf", x_scale="jac", xtol=1e-12, ftol=1e-12,
                         gtol=1e-12, max_nfev=2000)
     return res, unpack(res.x)
 
 
-def _median_time(fn, repeats):
+def _timed(fn, repeats):
+    """(first-call seconds, median warm seconds, last result)."""
+    t = time.perf_counter()
+    out = fn()
+    first = time.perf_counter() - t
     times = []
-    out = None
     for _ in range(repeats):
         t = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - t)
-    return statistics.median(times), out
+    return first, statistics.median(times), out
 
 
-def run(quick: bool = False) -> dict:
-    """Run the benchmark, print a table, return the measurements (seconds, ratios)."""
+def speed(quick: bool = False) -> dict:
+    """One fit, multistart fit, batch fit and SciPy on the 200-row log."""
     import fitting
 
-    repeats = 3 if quick else 5
+    repeats = 2 if quick else 5
     n_batch = 20 if quick else 100
     n_scipy = 1 if quick else 3
+    warnings.simplefilter("ignore")
     with jax.enable_x64(True):
         true, wheel, logs, start = _problem(max(n_batch, n_scipy))
         log = logs[0]
         kw = dict(initial=start, free=FREE)
-
-        t = time.perf_counter()
-        fitting.fit_soil(log, starts=1, **kw)
-        compile_single = time.perf_counter() - t
-        t_single, res1 = _median_time(lambda: fitting.fit_soil(log, starts=1, **kw), repeats)
-        fitting.fit_soil(log, **kw)
-        t_multi, res4 = _median_time(lambda: fitting.fit_soil(log, **kw), repeats)
-
-        t = time.perf_counter()
-        fitting.fit_soil_batch(logs[:n_batch], starts=1, **kw)
-        compile_batch = time.perf_counter() - t
-        t_batch, batch = _median_time(
-            lambda: fitting.fit_soil_batch(logs[:n_batch], starts=1, **kw), 1 if not quick else 1)
-
-    scipy_times, scipy_costs = [], []
+        first1, t1, res1 = _timed(lambda: fitting.fit_soil(log, starts=1, **kw), repeats)
+        first4, t4, res4 = _timed(lambda: fitting.fit_soil(log, **kw), repeats)
+        firstb, tb, batch = _timed(
+            lambda: fitting.fit_soil_batch(logs[:n_batch], starts=1, **kw), 1)
+    scipy_times, scipy_costs, nfev = [], [], []
     for k in range(n_scipy):
         t = time.perf_counter()
         sres, _ = _scipy_fit(logs[k], start, wheel)
         scipy_times.append(time.perf_counter() - t)
         scipy_costs.append(float(sres.cost))
+        nfev.append(int(sres.nfev))
     t_scipy = statistics.median(scipy_times)
-    jax_costs = [r.cost for r in batch[:n_scipy]]
     out = dict(
-        rows=int(log.n_rows), free=len(FREE), compile_single_s=compile_single,
-        single_fit_s=t_single, single_fit_iterations=res1.iterations, single_fit_cost=res1.cost,
-        multistart_fit_s=t_multi, multistart_cost=res4.cost,
-        scipy_fit_s=t_scipy, scipy_cost=scipy_costs[0], scipy_nfev=int(sres.nfev),
-        speedup_single=t_scipy / t_single, speedup_multistart=t_scipy / t_multi,
-        batch_logs=n_batch, compile_batch_s=compile_batch, batch_s=t_batch,
-        batch_per_log_s=t_batch / n_batch,
-        scipy_batch_estimate_s=t_scipy * n_batch, speedup_batch=t_scipy * n_batch / t_batch,
-        cost_jax_minus_scipy=[j - s for j, s in zip(jax_costs, scipy_costs)],
-        max_rel_param_diff_vs_truth=max(abs(res1.values[f] / getattr(true, f) - 1) for f in FREE),
+        rows=int(log.n_rows), free=len(FREE),
+        single_compile_s=first1 - t1, single_fit_s=t1, single_iterations=res1.iterations,
+        single_cost=res1.cost, single_status=res1.status,
+        multistart_compile_s=first4 - t4, multistart_fit_s=t4, multistart_cost=res4.cost,
+        scipy_fit_s=t_scipy, scipy_cost=scipy_costs[0], scipy_nfev=nfev,
+        speedup_single=t_scipy / t1, speedup_multistart=t_scipy / t4,
+        batch_logs=n_batch, batch_first_call_s=firstb, batch_s=tb,
+        batch_compile_s=firstb - tb, batch_per_log_s=tb / n_batch,
+        speedup_batch=t_scipy * n_batch / tb,
+        cost_jax_minus_scipy=[r.cost - s for r, s in zip(batch[:n_scipy], scipy_costs,
+                                                        strict=True)],
+        max_rel_param_diff_vs_truth=max(abs(res1.values[f] / getattr(true, f) - 1)
+                                        for f in FREE),
     )
     print(f"fit benchmark: {out['rows']} rows, {out['free']} free parameters "
-          f"(medians of {repeats} repeats, CPU)")
-    print(f"  {'method':44s} {'time s':>9s} {'cost':>12s} {'speed-up':>9s}")
-    print(f"  {'scipy least_squares (NumPy model, FD jac)':44s} {t_scipy:9.3f} "
-          f"{scipy_costs[0]:12.6f} {1.0:9.1f}")
-    print(f"  {'fit_soil, 1 start (LM, exact jac)':44s} {t_single:9.3f} {res1.cost:12.6f} "
-          f"{out['speedup_single']:9.1f}")
-    print(f"  {'fit_soil, 4 starts (default)':44s} {t_multi:9.3f} {res4.cost:12.6f} "
-          f"{out['speedup_multistart']:9.1f}")
-    print(f"  {f'fit_soil_batch, {n_batch} logs, one call':44s} {t_batch:9.3f} "
-          f"{'':12s} {out['speedup_batch']:9.1f}  (vs {n_batch} x scipy)")
-    print(f"  compile: single {compile_single:.1f} s, batch {compile_batch:.1f} s; "
-          f"cost JAX - SciPy on {n_scipy} logs: "
+          f"(medians of {repeats} repeats, CPU, {os.cpu_count()} cores)")
+    print(f"  {'method':44s} {'compile s':>9s} {'run s':>9s} {'cost':>12s} {'speed-up':>9s}")
+    print(f"  {'scipy least_squares (NumPy model, FD jac)':44s} {'':9s} {t_scipy:9.3f} "
+          f"{scipy_costs[0]:12.6f} {1.0:9.1f}  ({nfev[0]} evaluations)")
+    print(f"  {'fit_soil, 1 start':44s} {out['single_compile_s']:9.1f} {t1:9.3f} "
+          f"{res1.cost:12.6f} {out['speedup_single']:9.1f}  ({res1.iterations} iterations)")
+    print(f"  {'fit_soil, 4 starts (default)':44s} {out['multistart_compile_s']:9.1f} "
+          f"{t4:9.3f} {res4.cost:12.6f} {out['speedup_multistart']:9.1f}")
+    print(f"  {f'fit_soil_batch, {n_batch} logs, one call':44s} {out['batch_compile_s']:9.1f} "
+          f"{tb:9.3f} {'':12s} {out['speedup_batch']:9.1f}  (vs {n_batch} x scipy)")
+    print("  cost JAX - SciPy per log: "
           + ", ".join(f"{d:.2e}" for d in out["cost_jax_minus_scipy"]))
     return out
+
+
+def jacobian(quick: bool = False) -> dict:
+    """Per-chunk Jacobian: jacfwd (used) vs linearize + vmap, on the 200-row log."""
+    import jax.numpy as jnp
+
+    from fitting import _core, _rows, _transforms
+
+    warnings.simplefilter("ignore")
+    with jax.enable_x64(True):
+        true, _, logs, start = _problem(1)
+        rows = _rows.joint_rows(logs, 0.02)
+        length, chunk = _rows.bucket(rows.slip.shape[0], 256)
+        rows = _rows.Rows(*(jnp.asarray(f) for f in _rows.pad_rows(rows, length)))
+        spec = _transforms.Spec(FREE, tuple("phi" if f == "phi" else "log" for f in FREE))
+        cfg = _core.Config(spec, 16, "lm", 0, chunk, False)
+        u = jnp.asarray([_transforms.inverse(k, float(getattr(start, f)), 1.0, 0.4, f)
+                         for f, k in zip(spec.free, spec.kinds, strict=True)])
+        scales = jnp.ones(len(FREE))
+
+        def resid(v):
+            soil = _transforms.unpack(spec, v, scales, true)
+            pred, _ = _core._model(soil, rows, 9.80665, cfg.nodes)
+            return jnp.where(rows.weight > 0, (pred - rows.measured) * rows.weight, 0.0).ravel()
+
+        def lin(v):
+            y, f = jax.linearize(resid, v)
+            return y, jax.vmap(f, out_axes=1)(jnp.eye(v.shape[0]))
+
+        out = {}
+        for name, fn in (("primal", jax.jit(resid)), ("jacfwd", jax.jit(jax.jacfwd(resid))),
+                         ("linearize_vmap", jax.jit(lin))):
+            first, warm, _ = _timed(lambda fn=fn: jax.block_until_ready(fn(u)),
+                                    3 if quick else 10)
+            out[name] = dict(compile_s=first - warm, run_s=warm)
+    print(f"jacobian of one {chunk}-row chunk, {len(FREE)} parameters:")
+    for k, v in out.items():
+        print(f"  {k:16s} compile {v['compile_s']:6.1f} s  run {v['run_s'] * 1e3:8.2f} ms")
+    return out
+
+
+def _rows_worker(n_rows: int, iters: int, chunk: int) -> dict:
+    """Fit an n-row log in this process; time and peak RSS (run as a subprocess)."""
+    import resource
+
+    import fitting
+
+    warnings.simplefilter("ignore")
+    with jax.enable_x64(True):
+        true, wheel, _, start = _problem(0)
+        rng = np.random.default_rng(0)
+        slips = rng.uniform(0.0, 0.8, n_rows)
+        angles = rng.uniform(0.0, np.deg2rad(30.0), n_rows)
+        loads = rng.uniform(40.0, 70.0, n_rows)
+        log = fitting.synthesize(true, wheel, slips, angles, loads, noise=0.02, grid=False)
+        rss_data = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        opts = fitting.FitOptions(starts=1, max_iter=iters, chunk_size=chunk)
+        first, warm, res = _timed(lambda: fitting.fit_soil(log, start, FREE, None, opts), 1)
+    return dict(rows=n_rows, chunk=chunk, iterations=res.iterations, first_call_s=first,
+                run_s=warm, compile_s=first - warm, per_iteration_s=warm / res.iterations,
+                peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                rss_after_data_mb=rss_data, cost=res.cost)
+
+
+def memory(quick: bool = False, iters: int = 3, chunk: int = 256) -> list[dict]:
+    """1e3, 1e4, 1e5 rows, one fresh process each."""
+    sizes = (1000, 10_000) if quick else (1000, 10_000, 100_000)
+    out = []
+    print(f"memory: 1 start, {iters} iterations, chunk {chunk} rows, one process per size")
+    print(f"  {'rows':>7s} {'compile s':>9s} {'run s':>8s} {'s/iter':>8s} {'peak RSS MB':>11s}")
+    for n in sizes:
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            [os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+             os.environ.get("PYTHONPATH", "")]))
+        p = subprocess.run([sys.executable, "-m", "benchmarks.bench_fit", "--rows-worker",
+                            str(n), "--iters", str(iters), "--chunk", str(chunk)],
+                           capture_output=True, text=True, env=env, check=True)
+        r = json.loads(p.stdout.strip().splitlines()[-1])
+        out.append(r)
+        print(f"  {n:7d} {r['compile_s']:9.1f} {r['run_s']:8.2f} {r['per_iteration_s']:8.3f} "
+              f"{r['peak_rss_mb']:11.0f}")
+    return out
+
+
+def run(quick: bool = False) -> dict:
+    """Every part (used by `python -m benchmarks`)."""
+    return dict(speed=speed(quick), jacobian=jacobian(quick), memory=memory(quick))
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
-    run(quick=ap.parse_args().quick)
+    ap.add_argument("--part", choices=("speed", "jacobian", "memory", "all"), default="all")
+    ap.add_argument("--iters", type=int, default=3)
+    ap.add_argument("--chunk", type=int, default=256)
+    ap.add_argument("--rows-worker", type=int, default=0)
+    ap.add_argument("--json", help="write the measurements here")
+    a = ap.parse_args()
+    if a.rows_worker:
+        print(json.dumps(_rows_worker(a.rows_worker, a.iters, a.chunk)))
+        sys.exit(0)
+    if a.part == "all":
+        result = run(a.quick)
+    elif a.part == "memory":
+        result = memory(a.quick, a.iters, a.chunk)
+    else:
+        result = globals()[a.part](a.quick)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(result, f, indent=2, default=float)

@@ -141,7 +141,8 @@ def _check_rows(n_rows: int, spec: Spec, n_excluded: int, what: str = "the log")
     if n_rows < p:
         left = f" (after leaving out {n_excluded} rows outside the model's domain)" \
             if n_excluded else ""
-        raise ValueError(f"{what} has {n_rows} rows{left} but {p} free parameters "
+        rows = f"{n_rows} row{'s' if n_rows != 1 else ''}"
+        raise ValueError(f"{what} has {rows}{left} but {p} free parameters "
                          f"({', '.join(spec.free)}): a fit needs at least as many rows as "
                          "free parameters; fix some (fixed=) or add rows")
 

@@ -177,3 +177,179 @@ def test_cli_registers_fit():
 
     assert _parse_fixed(args.fix) == {"n": 1.0, "phi": pytest.approx(math.radians(30))}
     assert cli.main(["fit", "does_not_exist.csv"]) == 2
+
+
+# ------------------------------------------------------------------ issue 10 / 14
+
+
+def test_lm_solver_matches_scipy_least_squares():
+    """The solver layer's LM against SciPy's MINPACK LM on an exponential fit."""
+    import jax
+    import jax.numpy as jnp
+    from scipy.optimize import least_squares
+
+    from terrajax.solvers import levenberg_marquardt, residual_normal_equations
+
+    t = np.linspace(0.0, 4.0, 40)
+    rng = np.random.default_rng(3)
+    y = 2.5 * np.exp(-1.3 * t) + 0.4 + 0.01 * rng.standard_normal(t.size)
+
+    def res_np(x):
+        return x[0] * np.exp(-x[1] * t) + x[2] - y
+
+    ref = least_squares(res_np, [1.0, 0.5, 0.0], method="lm", xtol=1e-15, ftol=1e-15,
+                        gtol=1e-15)
+    with jax.enable_x64(True):
+        fn = residual_normal_equations(lambda x: x[0] * jnp.exp(-x[1] * t) + x[2] - y)
+        # three starts: a good one, a far one, one where the cost is not finite
+        starts = jnp.array([[1.0, 0.5, 0.0], [10.0, 5.0, -3.0], [1.0, jnp.nan, 0.0]])
+        sol = jax.jit(lambda s: levenberg_marquardt(fn, s, screen_steps=4))(starts)
+        np.testing.assert_allclose(np.asarray(sol.x), ref.x, rtol=1e-8)
+        assert float(sol.cost) == pytest.approx(ref.cost, rel=1e-10)
+        assert int(sol.status) == tj.RESULTS.successful
+        costs = np.asarray(sol.start_costs)
+        assert np.isfinite(costs[:2]).all() and costs[2] == np.inf
+        # J^T r at the optimum is ~0 and J^T J matches the finite-difference Jacobian
+        assert np.max(np.abs(np.asarray(sol.grad))) < 1e-8
+        jac = np.stack([(res_np(ref.x + h) - res_np(ref.x - h)) / 2e-6
+                        for h in np.eye(3) * 1e-6], axis=1)
+        np.testing.assert_allclose(np.asarray(sol.gn_matrix), jac.T @ jac, rtol=1e-6)
+
+
+def test_lm_solver_never_converges_on_a_non_finite_cost():
+    import jax
+    import jax.numpy as jnp
+
+    from terrajax.solvers import LM_REASONS, levenberg_marquardt, lm_message
+
+    def fn(x):  # inf everywhere, zero gradient: the old LM called this "converged"
+        return jnp.inf, jnp.zeros(2), jnp.zeros((2, 2)), None
+
+    with jax.enable_x64(True):
+        sol = levenberg_marquardt(fn, jnp.zeros((3, 2)), screen_steps=2)
+    assert int(sol.status) == tj.RESULTS.invalid_input
+    assert LM_REASONS[int(sol.reason)] == "cost not finite at the start point"
+    assert lm_message(int(sol.reason), int(sol.steps)).startswith("not converged")
+    assert np.all(np.asarray(sol.start_costs) == np.inf)
+
+
+def test_cmu_grouser_default_fit_is_finite():
+    """Issue 14 #8 reproduction: the shipped grouser log with default arguments."""
+    with pytest.warns(fitting.DomainWarning, match="27 of 189 rows left out"):
+        log = fitting.load_log(fitting.builtin_log("cmu_k10mini/grouser"))
+    with pytest.warns(fitting.IdentifiabilityWarning):
+        res = fitting.fit_soil(log)
+    print(res.summary())
+    assert np.isfinite(res.cost) and np.isfinite(res.reduced_chi2)
+    assert np.isfinite(res.start_costs).all()
+    assert res.n_rows == 162 and res.iterations > 1
+    initial = tj.soils.get("ishigami2006-regolith")
+    assert res.soil.phi != initial.phi and res.soil.c != initial.c
+    assert res.converged == (res.status == tj.RESULTS.successful)
+    # the fit is better than the start: every start's screened cost is above the final one
+    assert res.cost <= res.start_costs.min()
+    # Rows kept by load_log(out_of_domain="keep") are left out by fit_soil, by line.
+    raw = fitting.load_log(fitting.builtin_log("cmu_k10mini/grouser"), out_of_domain="keep")
+    with pytest.warns(fitting.DomainWarning, match=r"27 of 189 rows .* lines 164, 165"):
+        short = fitting.fit_soil(raw, max_iter=3)
+    assert [e[1] for e in short.excluded] == [line for line, _ in log.meta.dropped]
+    assert "27 rows outside the model's domain left out" in short.message
+    with pytest.raises(ValueError, match="outside the model's domain"):
+        fitting.fit_soil(raw, out_of_domain="error")
+
+
+def test_too_few_rows_is_an_error_naming_the_numbers():
+    log = fitting.synthesize(TRUE, tj.Wheel(0.09, 0.11), [0.1], [0.0], [40.0])
+    with pytest.warns(fitting.IdentifiabilityWarning), \
+            pytest.raises(ValueError, match=r"has 1 row but 8 free parameters \(c, phi, kphi"):
+        fitting.fit_soil(log)
+    # fixing enough parameters makes it a well-posed fit
+    with pytest.raises(ValueError, match="has 1 row but 2 free parameters"):
+        fitting.fit_soil(log, free=("c", "phi"))
+    logs = [fitting.synthesize(TRUE, tj.Wheel(0.09, 0.11), [0.1, 0.2, 0.3], [0.0], [40.0]),
+            log]
+    with pytest.raises(ValueError, match=r"element 1 of the batch has 1 row but 2 free"):
+        fitting.fit_soil_batch(logs, free=("c", "phi"))
+
+
+def test_options_object_and_keywords():
+    opts = fitting.FitOptions(max_iter=3, starts=1)
+    assert opts.replace(max_iter=5).max_iter == 5 and opts.max_iter == 3
+    with pytest.raises(ValueError, match="screen must be"):
+        fitting.FitOptions(screen="newton")
+    with pytest.raises(ValueError, match="chunk_size"):
+        fitting.FitOptions(chunk_size=0)
+    log = fitting.synthesize(TRUE, tj.Wheel(0.09, 0.11), [0.1], [0.0], [40.0])
+    with pytest.raises(TypeError, match="unexpected keyword argument.*max_iters"):
+        fitting.fit_soil(log, max_iters=3)
+    with pytest.raises(ValueError, match="progress"):
+        fitting.fit_soil_batch([log], progress=print)
+
+
+def test_chunked_normal_equations_equal_the_full_jacobian():
+    """J^T J and J^T r summed over 8-row chunks equal one jacfwd over all rows."""
+    import jax
+    import jax.numpy as jnp
+
+    from fitting import _core, _rows, _transforms
+
+    log = fitting.synthesize(TRUE, tj.Wheel(0.09, 0.11), [0.05, 0.2, 0.5, 0.8],
+                             np.deg2rad([0.0, 10.0, 25.0]), [40.0, 70.0], noise=0.02, seed=2)
+    free = ("c", "phi", "kphi", "kx0", "ky0")
+    spec = _transforms.Spec(free, ("log", "phi", "log", "log", "log"))
+    rows = _rows.pad_rows(_rows.joint_rows([log], 0.02), 32)  # 24 rows + 8 padding
+    with jax.enable_x64(True):
+        jrows = _rows.Rows(*(jnp.asarray(f) for f in rows))
+        u = jnp.array([np.log(700.0), 0.3, np.log(9e5), np.log(0.03), np.log(0.02)])
+        scales = jnp.ones(5)
+
+        def run(chunk):
+            cfg = _core.Config(spec, 8, "lm", 0, chunk, False)
+            return jax.jit(lambda v: _core.normal_equations(v, scales, TRUE, jrows, 9.80665,
+                                                            cfg))(u)
+
+        cost32, g32, a32, (pred32, _) = run(32)
+        cost8, g8, a8, (pred8, _) = run(8)
+        # reference: the residual vector differentiated by central differences
+        @jax.jit
+        def resid(v):
+            soil = _transforms.unpack(spec, v, scales, TRUE)
+            f = tj.kernels.wheel_forces(soil, tj.Wheel(0.09, 0.11), jrows.load, jrows.slip,
+                                        jrows.slip_angle, 9.80665, 8)
+            pred = jnp.stack([f.drawbar_pull, f.side_force, f.torque, f.sinkage], axis=-1)
+            return jnp.where(jrows.weight > 0, (pred - jrows.measured) * jrows.weight, 0).ravel()
+
+        r = np.asarray(resid(u))
+        jac = np.stack([(np.asarray(resid(u + h)) - np.asarray(resid(u - h))) / 2e-6
+                        for h in np.eye(5) * 1e-6], axis=1)
+    assert float(cost32) == pytest.approx(0.5 * r @ r, rel=1e-10)
+    assert float(cost8) == pytest.approx(float(cost32), rel=1e-12)
+    assert np.linalg.norm(np.asarray(g8) - np.asarray(g32)) <= 1e-10 * np.linalg.norm(g32)
+    np.testing.assert_allclose(np.asarray(a8), np.asarray(a32), rtol=1e-10)
+    np.testing.assert_allclose(np.asarray(pred8), np.asarray(pred32), rtol=1e-12)
+    # finite differences through a 1e-12-tolerance sinkage solve: ~1e-6 relative
+    g_fd, a_fd = jac.T @ r, jac.T @ jac
+    assert np.linalg.norm(np.asarray(g32) - g_fd) <= 1e-5 * np.linalg.norm(g_fd)
+    assert np.linalg.norm(np.asarray(a32) - a_fd) <= 1e-5 * np.linalg.norm(a_fd)
+
+
+def test_chunked_fit_recovers_truth_and_matches_one_chunk():
+    """Noiseless synthetic log, 5 free parameters: truth recovered, chunking changes nothing."""
+    wheel = tj.Wheel(0.09, 0.11)
+    log = fitting.synthesize(TRUE, wheel, [0.05, 0.2, 0.5, 0.8], np.deg2rad([0.0, 10.0, 25.0]),
+                             [40.0, 70.0], nodes=8)
+    free = ("c", "phi", "kphi", "kx0", "ky0")
+    start = TRUE.replace(c=400.0, phi=0.5, kphi=1.5e6, kx0=0.05, ky0=0.01)
+    # absolute sigmas: the chi-square of noiseless data (round-off) would scale the errors
+    opts = fitting.FitOptions(starts=1, nodes=8, absolute_sigma=True)
+    one = fitting.fit_soil(log, start, free, {"kc": 0.0}, opts)
+    chunked = fitting.fit_soil(log, start, free, {"kc": 0.0}, opts, chunk_size=8)
+    assert one.converged and chunked.converged, (one.message, chunked.message)
+    # with kc fixed at 0, kphi stands for K = kc/b + kphi of the true soil
+    truth = dict(c=TRUE.c, phi=TRUE.phi, kphi=TRUE.kc / 0.11 + TRUE.kphi, kx0=TRUE.kx0,
+                 ky0=TRUE.ky0)
+    for name in free:
+        assert one.values[name] == pytest.approx(truth[name], rel=1e-6), name
+        assert chunked.values[name] == pytest.approx(one.values[name], rel=1e-8), name
+        assert chunked.stderr[name] == pytest.approx(one.stderr[name], rel=1e-6), name
+    assert one.cost < 1e-12 and one.n_rows == chunked.n_rows == 24
