@@ -17,7 +17,8 @@ minus a warm call of the same shape):
   against `jax.linearize` + `vmap` of the linear map.
 * ``memory``: 1e3, 1e4 and 1e5-row logs, each fitted in a fresh process
   (peak RSS from `getrusage`), 1 start and a fixed number of iterations
-  (``--iters``, default 3) so that the time per iteration and the memory
+  (``--iters``, default 2; compile = a 1-iteration first call minus one
+  iteration) so that the time per iteration and the memory
   bound are measured without waiting for convergence. Issue 14 target: a
   100,000-row log within 1.5 GB peak RSS.
 
@@ -114,6 +115,7 @@ def speed(quick: bool = False) -> dict:
         kw = dict(initial=start, free=FREE)
         first1, t1, res1 = _timed(lambda: fitting.fit_soil(log, starts=1, **kw), repeats)
         first4, t4, res4 = _timed(lambda: fitting.fit_soil(log, **kw), repeats)
+        # lanes=1: logs one after another in the compiled call (the CPU default)
         firstb, tb, batch = _timed(
             lambda: fitting.fit_soil_batch(logs[:n_batch], starts=1, **kw), 1)
     scipy_times, scipy_costs, nfev = [], [], []
@@ -128,6 +130,7 @@ def speed(quick: bool = False) -> dict:
         rows=int(log.n_rows), free=len(FREE),
         single_compile_s=first1 - t1, single_fit_s=t1, single_iterations=res1.iterations,
         single_cost=res1.cost, single_status=res1.status,
+        multistart_iterations=res4.iterations, batch_iterations=[r.iterations for r in batch],
         multistart_compile_s=first4 - t4, multistart_fit_s=t4, multistart_cost=res4.cost,
         scipy_fit_s=t_scipy, scipy_cost=scipy_costs[0], scipy_nfev=nfev,
         speedup_single=t_scipy / t1, speedup_multistart=t_scipy / t4,
@@ -147,9 +150,11 @@ def speed(quick: bool = False) -> dict:
     print(f"  {'fit_soil, 1 start':44s} {out['single_compile_s']:9.1f} {t1:9.3f} "
           f"{res1.cost:12.6f} {out['speedup_single']:9.1f}  ({res1.iterations} iterations)")
     print(f"  {'fit_soil, 4 starts (default)':44s} {out['multistart_compile_s']:9.1f} "
-          f"{t4:9.3f} {res4.cost:12.6f} {out['speedup_multistart']:9.1f}")
+          f"{t4:9.3f} {res4.cost:12.6f} {out['speedup_multistart']:9.1f}  "
+          f"(4 x {6} screening + {res4.iterations} iterations)")
     print(f"  {f'fit_soil_batch, {n_batch} logs, one call':44s} {out['batch_compile_s']:9.1f} "
-          f"{tb:9.3f} {'':12s} {out['speedup_batch']:9.1f}  (vs {n_batch} x scipy)")
+          f"{tb:9.3f} {'':12s} {out['speedup_batch']:9.1f}  (vs {n_batch} x scipy; "
+          f"{sum(out['batch_iterations'])} iterations in all)")
     print("  cost JAX - SciPy per log: "
           + ", ".join(f"{d:.2e}" for d in out["cost_jax_minus_scipy"]))
     return out
@@ -209,19 +214,27 @@ def _rows_worker(n_rows: int, iters: int, chunk: int) -> dict:
         loads = rng.uniform(40.0, 70.0, n_rows)
         log = fitting.synthesize(true, wheel, slips, angles, loads, noise=0.02, grid=False)
         rss_data = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        opts = fitting.FitOptions(starts=1, max_iter=iters, chunk_size=chunk)
-        first, warm, res = _timed(lambda: fitting.fit_soil(log, start, FREE, None, opts), 1)
+        opts = fitting.FitOptions(starts=1, chunk_size=chunk)
+        # max_iter is traced: the second call reuses the first call's compilation.
+        t = time.perf_counter()
+        fitting.fit_soil(log, start, FREE, None, opts, max_iter=1)
+        first = time.perf_counter() - t
+        t = time.perf_counter()
+        res = fitting.fit_soil(log, start, FREE, None, opts, max_iter=iters)
+        warm = time.perf_counter() - t
+    per_it = warm / res.iterations
     return dict(rows=n_rows, chunk=chunk, iterations=res.iterations, first_call_s=first,
-                run_s=warm, compile_s=first - warm, per_iteration_s=warm / res.iterations,
+                run_s=warm, compile_s=first - per_it, per_iteration_s=per_it,
                 peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                 rss_after_data_mb=rss_data, cost=res.cost)
 
 
-def memory(quick: bool = False, iters: int = 3, chunk: int = 256) -> list[dict]:
+def memory(quick: bool = False, iters: int = 2, chunk: int = 256) -> list[dict]:
     """1e3, 1e4, 1e5 rows, one fresh process each."""
     sizes = (1000, 10_000) if quick else (1000, 10_000, 100_000)
     out = []
-    print(f"memory: 1 start, {iters} iterations, chunk {chunk} rows, one process per size")
+    print(f"memory: 1 start, {iters} iterations, chunk {chunk} rows, one process per size "
+          "(compile = first 1-iteration call - one iteration)")
     print(f"  {'rows':>7s} {'compile s':>9s} {'run s':>8s} {'s/iter':>8s} {'peak RSS MB':>11s}")
     for n in sizes:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
@@ -246,7 +259,7 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--part", choices=("speed", "jacobian", "memory", "all"), default="all")
-    ap.add_argument("--iters", type=int, default=3)
+    ap.add_argument("--iters", type=int, default=2)
     ap.add_argument("--chunk", type=int, default=256)
     ap.add_argument("--rows-worker", type=int, default=0)
     ap.add_argument("--json", help="write the measurements here")

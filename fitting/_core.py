@@ -206,17 +206,33 @@ def fit_core(u_starts, scales, base, rows: Rows, gravity, ctl: Controls, cfg: Co
     failed = (status != 0) & (rows.weight[:, 0] > 0)
     return dict(u=u, phys=physical(cfg.spec, u, scales, base), cov=cov_p, cost=sol.cost,
                 chi2=chi2, m=m, iterations=sol.steps, status=sol.status, reason=sol.reason,
-                start_costs=start_costs, pred=pred, failed=jnp.sum(failed), failed_mask=failed,
+                start_costs=start_costs, pred=pred, failed=jnp.sum(failed), row_status=status,
                 min_eig=evals[0], max_eig=evals[-1], soil=unpack(cfg.spec, u, scales, base))
 
 
 fit_core_jit = jax.jit(fit_core, static_argnames="cfg")
 
 
-def fit_batch(u_starts, scales, base, rows: Rows, gravity, ctl: Controls, cfg: Config):
-    """`fit_core` vmapped over logs (leading axis of `u_starts` and `rows`)."""
-    return jax.vmap(lambda us, rw: fit_core(us, scales, base, rw, gravity, ctl, cfg))(
-        u_starts, rows)
+def fit_batch(u_starts, scales, base, rows: Rows, gravity, ctl: Controls, cfg: Config,
+              lanes: int | None = 1):
+    """`fit_core` over logs (leading axis of `u_starts` and `rows`).
+
+    Args:
+        lanes: Logs fitted in lockstep. A vmapped `while_loop` runs every
+            lane until the slowest stops, so on a CPU, where lanes barely
+            vectorise, one log after another (``lanes=1``, a `lax.map`) costs
+            the sum of the logs' iterations instead of the maximum times the
+            number of logs. ``None``: all logs at once (`vmap`), for
+            accelerators; k > 1: `lax.map` over groups of k vmapped logs.
+    """
+    def one(us, rw):
+        return fit_core(us, scales, base, rw, gravity, ctl, cfg)
+
+    n = u_starts.shape[0]
+    if lanes is None or lanes >= n:
+        return jax.vmap(one)(u_starts, rows)
+    return jax.lax.map(lambda a: one(*a), (u_starts, rows),
+                       batch_size=None if lanes <= 1 else int(lanes))
 
 
-fit_batch_jit = jax.jit(fit_batch, static_argnames="cfg")
+fit_batch_jit = jax.jit(fit_batch, static_argnames=("cfg", "lanes"))

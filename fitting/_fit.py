@@ -53,7 +53,15 @@ from ._result import UNITS, AngleStats, FitResult, IdentifiabilityWarning, _stat
 from ._result import (
     _angle_groups as _angle_groups,  # the CLI's plot groups rows by angle
 )
-from ._rows import Rows, bucket, check_logs, exclude_out_of_domain, joint_rows, pad_rows
+from ._rows import (
+    Rows,
+    bucket,
+    check_logs,
+    exclude_out_of_domain,
+    joint_rows,
+    pad_rows,
+    row_labels,
+)
 from ._transforms import DEFAULT_FREE, LOG_FLOOR, SOIL_FIELDS, Spec, inverse, kind_of
 
 __all__ = ["fit_soil", "fit_soil_batch", "FitResult", "AngleStats", "IdentifiabilityWarning",
@@ -163,8 +171,13 @@ def _jnp_rows(rows: Rows) -> Rows:
 
 
 def _make_result(out: dict, rows: Rows, spec: Spec, combined: bool, notes: list[str],
-                 excluded: Sequence[tuple[str, int, str]]) -> FitResult:
-    """FitResult from the compiled core's output (NumPy) and the padded rows."""
+                 excluded: Sequence[tuple[str, int, str]],
+                 labels: Sequence[tuple[str, int]]) -> FitResult:
+    """FitResult from the compiled core's output (NumPy) and the padded rows.
+
+    `labels` names each real row (log, line) so that rows whose sinkage solve
+    fails at the optimum can be reported by line.
+    """
     out = {k: (v if k == "soil" else np.asarray(v)) for k, v in out.items()}
     names = tuple("kphi_eff" if (combined and f == "kphi") else f for f in spec.free)
     cov = out["cov"]
@@ -201,18 +214,30 @@ def _make_result(out: dict, rows: Rows, spec: Spec, combined: bool, notes: list[
     rms, per_angle = _stats(data)
     dof = int(out["m"]) - len(names)
     status = int(out["status"])
+    converged = status == tj.RESULTS.successful
     it = int(out["iterations"])
     msg = lm_message(int(out["reason"]), it)
     failed = int(out["failed"])
     if failed:
-        msg += f"; sinkage solve failed on {failed} rows at the optimum"
+        # The fit carries the worst status of its parts: rows off their contract
+        # (a load the wheel cannot carry with this soil) make it unsuccessful.
+        row_status = np.asarray(out["row_status"])[: len(labels)]
+        bad = np.flatnonzero(row_status != tj.RESULTS.successful)
+        if converged:
+            status = int(row_status[bad].max())
+        log_names = sorted({labels[i][0] for i in bad})
+        where = ", ".join(str(labels[i][1]) for i in bad[:20]) + (
+            f", ... and {bad.size - 20} more" if bad.size > 20 else "")
+        msg += (f"; sinkage solve failed on {failed} rows at the optimum "
+                f"(log "
+                f"{', '.join(map(repr, log_names))}, lines/rows {where})")
     if excluded:
         msg += f"; {len(excluded)} rows outside the model's domain left out"
     return FitResult(
         soil=soil, names=names, values=values, stderr=stderr, covariance=cov,
         correlation=corr, units={n: UNITS[n] for n in names}, cost=cost,
         chi2=float(out["chi2"]), dof=dof, reduced_chi2=float(out["chi2"]) / max(dof, 1),
-        rms=rms, per_angle=per_angle, converged=status == tj.RESULTS.successful, iterations=it,
+        rms=rms, per_angle=per_angle, converged=converged, iterations=it,
         message=msg, identifiability=tuple(notes), start_costs=out["start_costs"],
         n_rows=int(used.sum()), failed_rows=failed, data=data, status=status,
         excluded=tuple(excluded))
@@ -279,7 +304,7 @@ def fit_soil(
         out = jax.tree_util.tree_map(np.asarray, out)
     finally:
         set_progress(None)
-    return _make_result(out, rows, spec, combined, notes, excluded)
+    return _make_result(out, rows, spec, combined, notes, excluded, row_labels(logs))
 
 
 def fit_soil_batch(
@@ -290,9 +315,10 @@ def fit_soil_batch(
     options: FitOptions | None = None,
     *,
     devices: int | None = 1,
+    lanes: int | None = 1,
     **overrides: Any,
 ) -> list[FitResult]:
-    """Fit many logs independently in one compiled, vmapped call.
+    """Fit many logs independently in one compiled call.
 
     Logs of unequal length are padded to a common bucketed length, the
     padding rows weighted 0; each log keeps its own wheel geometry. An
@@ -305,6 +331,11 @@ def fit_soil_batch(
         devices: Local devices to split the logs over (`None`: all of them),
             via `terrajax.shard_leading_axis`; results equal the
             single-device run. More than one device compiles per call.
+        lanes: Logs fitted in lockstep on a device. 1 (default): one after
+            another inside the compiled call, each stopping at its own
+            convergence (on a CPU the cheapest: a vmapped loop runs every log
+            until the slowest stops); ``None``: all at once (`vmap`), for
+            accelerators; k: groups of k.
 
     Returns:
         One :class:`FitResult` per element of `logs`, in order; each equals
@@ -364,15 +395,16 @@ def fit_soil_batch(
     n_dev = jax.local_device_count() if devices is None else int(devices)
     if n_dev == 1:
         out = fit_batch_jit(jnp.asarray(per_log), jnp.asarray(scales), base, _jnp_rows(rows),
-                            opts.gravity, ctl, cfg)
+                            opts.gravity, ctl, cfg, lanes)
     else:
         sharded = tj.shard_leading_axis(
-            lambda us, rw: fit_batch(us, jnp.asarray(scales), base, rw, opts.gravity, ctl, cfg),
+            lambda us, rw: fit_batch(us, jnp.asarray(scales), base, rw, opts.gravity, ctl, cfg,
+                                     lanes),
             n_dev)
         out = jax.jit(sharded)(jnp.asarray(per_log), _jnp_rows(rows))
     out = jax.tree_util.tree_map(np.asarray, out)
     results = []
-    for i, (_, exc) in enumerate(kept):
+    for i, (g, exc) in enumerate(kept):
         oi = jax.tree_util.tree_map(lambda x, i=i: x[i], out)
-        results.append(_make_result(oi, padded[i], spec, combined, notes, exc))
+        results.append(_make_result(oi, padded[i], spec, combined, notes, exc, row_labels(g)))
     return results

@@ -71,7 +71,8 @@ class FitResult(NamedTuple):
         rms: Overall RMS errors: N and % of mean load, for drawbar pull and
             side force.
         per_angle: `AngleStats` per slip-angle group, ascending.
-        converged: Whether the final Levenberg-Marquardt run met a tolerance.
+        converged: Whether the final Levenberg-Marquardt run met a tolerance at
+            a finite cost (never for a non-finite cost).
         iterations: Iterations of the final run (screening not counted).
         message: Human-readable convergence summary.
         identifiability: Notes on parameters the data cannot pin down.
@@ -81,8 +82,11 @@ class FitResult(NamedTuple):
         data: Per-row arrays (slip, slip_angle, load, radius, width,
             drawbar_pull, side_force, has_side_force, fit_drawbar_pull,
             fit_side_force) of the rows used.
-        status: `terrajax.RESULTS` code of the final Levenberg-Marquardt run
-            (successful only when a tolerance was met at a finite cost).
+        status: `terrajax.RESULTS` code, the worst of the final
+            Levenberg-Marquardt run (successful only when a tolerance was met
+            at a finite cost) and of the rows' sinkage solves at the optimum
+            (e.g. load_exceeds_capacity when the fitted soil cannot carry a
+            row's load; `message` names those rows' lines).
         excluded: Rows left out of the fit as outside the model's domain,
             as ``(log name, line, reason)``; ``line`` is the CSV line
             (header = 1) or, for a log not read from a file, the 0-based row

@@ -22,8 +22,8 @@ from ._log import WheelLog, residual_scales
 from ._logio import DOMAIN_MODES, format_lines, out_of_domain_rows
 from ._logtypes import DomainWarning
 
-__all__ = ["Rows", "check_logs", "exclude_out_of_domain", "joint_rows", "bucket", "pad_rows",
-           "QUANTITIES"]
+__all__ = ["Rows", "check_logs", "exclude_out_of_domain", "joint_rows", "row_labels", "bucket",
+           "pad_rows", "QUANTITIES"]
 
 #: Measured quantities, in the order of `Rows.measured` / `Rows.weight` columns.
 QUANTITIES = ("drawbar_pull", "side_force", "torque", "sinkage")
@@ -112,6 +112,17 @@ def exclude_out_of_domain(logs: Sequence[WheelLog], mode: str
             raise ValueError(text + ": no rows left to fit")
         out.append(WheelLog(*(np.asarray(f)[keep] for f in lg[:-1]), meta=lg.meta))
     return out, excluded
+
+
+def row_labels(logs: Sequence[WheelLog]) -> list[tuple[str, int]]:
+    """(log name, CSV line, else 0-based row index) of each real row, in `joint_rows` order."""
+    out = []
+    for lg in logs:
+        lg = _real(lg)
+        where = (np.asarray(lg.meta.lines) if lg.meta.lines is not None
+                 else np.arange(lg.n_rows))
+        out += [(lg.name, int(n)) for n in where]
+    return out
 
 
 def _log_rows(log: WheelLog, rel_floor: float) -> Rows:

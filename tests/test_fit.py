@@ -353,3 +353,54 @@ def test_chunked_fit_recovers_truth_and_matches_one_chunk():
         assert chunked.values[name] == pytest.approx(one.values[name], rel=1e-8), name
         assert chunked.stderr[name] == pytest.approx(one.stderr[name], rel=1e-6), name
     assert one.cost < 1e-12 and one.n_rows == chunked.n_rows == 24
+    # Tolerances, limits and the row count within a 32-row bucket are traced, not
+    # compiled in: a fit with other values and 20 rows reuses the compiled fit.
+    from fitting import _core
+
+    compiled = _core.fit_core_jit._cache_size()
+    shorter = fitting.select(log, slip_min=0.1)
+    assert shorter.n_rows == 18
+    seen = []
+    again = fitting.fit_soil(shorter, start, free, {"kc": 0.0}, opts, max_iter=7, ftol=1e-8,
+                             xtol=1e-9, gtol=1e-8, screen_iter=2, absolute_sigma=False,
+                             progress=lambda it, cost: seen.append(it))
+    assert again.n_rows == 18 and again.iterations <= 7
+    assert seen == list(range(1, again.iterations + 1))  # every final-stage iteration
+    fitting.fit_soil(shorter, start, free, {"kc": 0.0}, opts, max_iter=5,
+                     progress=lambda it, cost: None)  # another callback: no recompile
+    assert _core.fit_core_jit._cache_size() == compiled + 1  # only the progress variant
+
+
+def test_rows_the_fitted_soil_cannot_carry_make_the_fit_unsuccessful():
+    """A composite result carries the worst status of its parts (issue 14 #1)."""
+    wheel = tj.Wheel(0.09, 0.11)
+    log = fitting.synthesize(TRUE, wheel, [0.1, 0.2, 0.3, 0.4, 0.5], [0.0], [40.0],
+                             grid=False, nodes=8)
+    load = np.array(log.load)
+    load[3] = 5e3  # far beyond what h < r carries in this soil (~1 kN)
+    res = fitting.fit_soil(log._replace(load=load), TRUE, ("c", "phi"), starts=1, nodes=8)
+    assert res.failed_rows == 1
+    assert res.status == tj.RESULTS.load_exceeds_capacity
+    assert "sinkage solve failed on 1 rows" in res.message and "rows 3" in res.message
+
+
+def test_batch_sequential_and_vmapped_equal_single_fits():
+    """lanes=1 (lax.map) and lanes=None (vmap) give what fit_soil gives per log."""
+    wheel = tj.Wheel(0.09, 0.11)
+    logs = [fitting.synthesize(TRUE, wheel, [0.05, 0.2, 0.5, 0.8], np.deg2rad([0.0, 10.0, 25.0]),
+                               [40.0, 70.0], noise=0.02, seed=s, nodes=8) for s in range(3)]
+    logs[2] = fitting.select(logs[2], slip_min=0.1)  # unequal lengths: padded, masked
+    free = ("c", "phi", "kphi", "kx0", "ky0")
+    start = TRUE.replace(c=400.0, phi=0.5, kphi=1.5e6, kx0=0.05, ky0=0.01)
+    opts = fitting.FitOptions(starts=1, nodes=8, absolute_sigma=True)  # as in the test above
+    seq = fitting.fit_soil_batch(logs, start, free, {"kc": 0.0}, opts)
+    lock = fitting.fit_soil_batch(logs, start, free, {"kc": 0.0}, opts, lanes=None)
+    for lg, a, b in zip(logs, seq, lock, strict=True):
+        one = fitting.fit_soil(lg, start, free, {"kc": 0.0}, opts)
+        assert a.n_rows == b.n_rows == one.n_rows == lg.n_rows
+        assert a.converged and b.converged and one.converged
+        for name in free:
+            assert a.values[name] == pytest.approx(one.values[name], rel=1e-8), name
+            assert b.values[name] == pytest.approx(one.values[name], rel=1e-8), name
+            assert a.stderr[name] == pytest.approx(one.stderr[name], rel=1e-6), name
+        assert a.iterations == one.iterations  # each log stops at its own convergence
