@@ -229,13 +229,15 @@ def _rows_worker(n_rows: int, iters: int, chunk: int) -> dict:
                 rss_after_data_mb=rss_data, cost=res.cost)
 
 
-def memory(quick: bool = False, iters: int = 2, chunk: int = 256) -> list[dict]:
-    """1e3, 1e4, 1e5 rows, one fresh process each."""
-    sizes = (1000, 10_000) if quick else (1000, 10_000, 100_000)
+def memory(quick: bool = False, iters: int = 2, chunk: int = 256, sizes=None) -> list[dict]:
+    """1e3, 1e4, 1e5 rows (or `sizes`), one fresh process each."""
+    if sizes is None:
+        sizes = (1000, 10_000) if quick else (1000, 10_000, 100_000)
     out = []
     print(f"memory: 1 start, {iters} iterations, chunk {chunk} rows, one process per size "
           "(compile = first 1-iteration call - one iteration)")
-    print(f"  {'rows':>7s} {'compile s':>9s} {'run s':>8s} {'s/iter':>8s} {'peak RSS MB':>11s}")
+    print(f"  {'rows':>7s} {'compile s':>9s} {'run s':>8s} {'s/iter':>8s} {'peak RSS MB':>11s} "
+          f"{'RSS after data MB':>17s}")
     for n in sizes:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
@@ -246,7 +248,7 @@ def memory(quick: bool = False, iters: int = 2, chunk: int = 256) -> list[dict]:
         r = json.loads(p.stdout.strip().splitlines()[-1])
         out.append(r)
         print(f"  {n:7d} {r['compile_s']:9.1f} {r['run_s']:8.2f} {r['per_iteration_s']:8.3f} "
-              f"{r['peak_rss_mb']:11.0f}")
+              f"{r['peak_rss_mb']:11.0f} {r['rss_after_data_mb']:17.0f}")
     return out
 
 
@@ -262,6 +264,7 @@ if __name__ == "__main__":
     ap.add_argument("--iters", type=int, default=2)
     ap.add_argument("--chunk", type=int, default=256)
     ap.add_argument("--rows-worker", type=int, default=0)
+    ap.add_argument("--sizes", help="comma-separated row counts for --part memory")
     ap.add_argument("--json", help="write the measurements here")
     a = ap.parse_args()
     if a.rows_worker:
@@ -270,7 +273,8 @@ if __name__ == "__main__":
     if a.part == "all":
         result = run(a.quick)
     elif a.part == "memory":
-        result = memory(a.quick, a.iters, a.chunk)
+        sizes = None if a.sizes is None else [int(x) for x in a.sizes.split(",")]
+        result = memory(a.quick, a.iters, a.chunk, sizes)
     else:
         result = globals()[a.part](a.quick)
     if a.json:

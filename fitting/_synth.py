@@ -14,6 +14,41 @@ from ._log import LogMeta, WheelLog, save_log
 __all__ = ["synthesize"]
 
 
+#: Rows per kernel call: the model's memory grows with the rows of one call,
+#: so long logs are computed in pieces of this size (the last one padded, so
+#: that every piece reuses one compilation).
+_PIECE = 4096
+
+
+def _model_in_pieces(soil, wheel, loads, slips, angles, gravity, nodes):
+    """Drawbar pull, side force, torque, sinkage (float64) of every row.
+
+    Raises:
+        RuntimeError: A row's sinkage solve failed, naming its state and index.
+    """
+    n = slips.size
+    piece = min(n, _PIECE)
+    parts, status = [], []
+    for start in range(0, n, piece):
+        idx = np.arange(start, start + piece).clip(max=n - 1)  # pad with the last row
+        out = tj.wheel_forces(soil, wheel, loads[idx], slips[idx], angles[idx], gravity,
+                              nodes=nodes, throw=False)
+        keep = slice(0, min(piece, n - start))
+        parts.append([np.asarray(getattr(out, f), dtype=np.float64)[keep]
+                      for f in ("drawbar_pull", "side_force", "torque", "sinkage")])
+        status.append(np.asarray(out.status)[keep])
+    status = np.concatenate(status)
+    bad = np.flatnonzero(status != tj.RESULTS.successful)
+    if bad.size:
+        i = int(bad[0])
+        raise RuntimeError(
+            f"sinkage solve failed ({tj.RESULTS(int(status[i])).name}) for load={float(loads[i])!r}"
+            f" N, slip={float(slips[i])!r}, slip_angle={float(angles[i])!r} rad at row {i}; "
+            f"{bad.size} of {n} "
+            "rows failed (load beyond what the wheel carries?)")
+    return tuple(np.concatenate(f) for f in zip(*parts, strict=True))
+
+
 def synthesize(
     soil: tj.Soil,
     wheel: tj.Wheel,
@@ -81,12 +116,8 @@ def synthesize(
         loads, angles, slips = w_.ravel(), b_.ravel(), s_.ravel()
     else:
         slips, angles, loads = (a.ravel() for a in np.broadcast_arrays(slips, angles, loads))
-    out = tj.wheel_forces(soil, wheel, loads, slips, angles, gravity, nodes=nodes)
     n = slips.size
-    dp = np.asarray(out.drawbar_pull, dtype=np.float64)
-    sf = np.asarray(out.side_force, dtype=np.float64)
-    tq = np.asarray(out.torque, dtype=np.float64)
-    sk = np.asarray(out.sinkage, dtype=np.float64)
+    dp, sf, tq, sk = _model_in_pieces(soil, wheel, loads, slips, angles, gravity, nodes)
     zeros = np.zeros(n)
     std_f = noise * loads
     std_t = noise * loads * float(wheel.radius)

@@ -404,3 +404,19 @@ def test_batch_sequential_and_vmapped_equal_single_fits():
             assert b.values[name] == pytest.approx(one.values[name], rel=1e-8), name
             assert a.stderr[name] == pytest.approx(one.stderr[name], rel=1e-6), name
         assert a.iterations == one.iterations  # each log stops at its own convergence
+
+
+def test_synthesize_in_pieces_equals_one_call(monkeypatch):
+    """Long synthetic logs are computed in pieces (bounded memory): same numbers."""
+    from fitting import _synth
+
+    wheel = tj.Wheel(0.09, 0.11)
+    args = (TRUE, wheel, [0.1, 0.3, 0.5], [0.0, 0.2], [40.0])
+    whole = fitting.synthesize(*args, noise=0.02, seed=4, with_sinkage=True)
+    monkeypatch.setattr(_synth, "_PIECE", 4)  # 6 rows: a piece of 4 and a padded one
+    pieces = fitting.synthesize(*args, noise=0.02, seed=4, with_sinkage=True)
+    for field in ("drawbar_pull", "side_force", "sinkage", "load", "slip"):
+        np.testing.assert_array_equal(getattr(pieces, field), getattr(whole, field), field)
+    with pytest.raises(RuntimeError, match=r"load_exceeds_capacity\) for load=50000.0 N.*row 5"):
+        fitting.synthesize(TRUE, wheel, [0.1, 0.2, 0.3, 0.1, 0.2, 0.3], [0.0],
+                           [40.0] * 5 + [5e4], grid=False)
