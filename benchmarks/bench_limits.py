@@ -1,13 +1,20 @@
-"""Benchmark: slope x heading traversability map and max_slope, on this CPU.
+"""Benchmark: max_slope, its gradient and the traversability map, on this machine.
 
-`run(quick)` returns the measurements and prints a table. Full size is the
-issue's 100 x 72 map in one compiled call; quick is 20 x 12.
+Compile (trace + lower + XLA compile, via `jax.jit(...).lower(...).compile()`)
+and run (the compiled call, median of repeats) are reported apart. Issue 10's
+targets: `max_slope` compile <= 5 s, a 100 x 72 map <= 2 s after compile.
+Full size is the issue's 100 x 72 map; quick is 20 x 12. Each process starts
+with an empty in-memory compilation cache; with `--cache DIR` JAX's
+persistent cache is enabled there, so a second run shows the warm-cache
+compile.
 
-Run: PYTHONPATH=. python3 benchmarks/bench_limits.py [--quick]
+Run: PYTHONPATH=. python3 benchmarks/bench_limits.py [--quick] [--cache DIR]
 """
 
 from __future__ import annotations
 
+import math
+import statistics
 import sys
 import time
 
@@ -15,47 +22,71 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import terrajax as tj  # noqa: E402
+import terrajax as tj
+from terrajax import _design, _limits, _traversability
 
 
-def _timed(fn):
+def _compile(fn, *args, static=()):
+    """(compiled, seconds): trace, lower and compile `fn` for `args`."""
     t0 = time.perf_counter()
-    out = fn()
-    jax.block_until_ready(jax.tree_util.tree_leaves(out))
-    return out, time.perf_counter() - t0
+    compiled = jax.jit(fn, static_argnums=static).lower(*args).compile()
+    return compiled, time.perf_counter() - t0
+
+
+def _run(compiled, *args, repeats=3):
+    """Median wall time of the compiled call over `repeats`, s."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(jax.tree_util.tree_leaves(compiled(*args)))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
 def run(quick: bool = False) -> dict:
     soil = tj.soils.get("ishigami2006-regolith")
     rover = tj.rovers.ishigami2006("B", "A")
+    rover_ab = tj.rovers.ishigami2006("A", "B")
+    nodes = tj.DEFAULT_NODES
     n_slopes, n_headings = (20, 12) if quick else (100, 72)
-    slopes = np.radians(np.linspace(0.0, 30.0, n_slopes))
-    headings = np.radians(np.linspace(-180.0, 180.0, n_headings, endpoint=False))
-    out = {"map_shape": (n_slopes, n_headings)}
-    for nodes in (8, tj.DEFAULT_NODES):
-        fn = lambda: tj.traversability_map(soil, rover, slopes, headings, nodes=nodes)  # noqa: E731
-        _, first = _timed(fn)
-        _, second = _timed(fn)
-        out[f"map_nodes{nodes}_first_s"] = first
-        out[f"map_nodes{nodes}_s"] = second
-    _, first = _timed(lambda: tj.max_slope(soil, rover))
-    _, second = _timed(lambda: tj.max_slope(soil, tj.rovers.ishigami2006("A", "B")))
-    out["max_slope_first_s"] = first
-    out["max_slope_s"] = second
-    grad = jax.jit(jax.grad(lambda r: tj.max_slope(soil, r).slope))
-    _, first = _timed(lambda: grad(rover))
-    _, second = _timed(lambda: grad(tj.rovers.ishigami2006("A", "B")))
-    out["grad_max_slope_first_s"] = first
-    out["grad_max_slope_s"] = second
-    print(f"{'measurement':28} {'seconds':>10}")
+    slopes = jax.numpy.radians(jax.numpy.linspace(0.0, 30.0, n_slopes))
+    headings = jax.numpy.radians(jax.numpy.linspace(-180.0, 180.0, n_headings,
+                                                    endpoint=False))
+    out = {"map_shape": (n_slopes, n_headings), "xla_flags": __import__("os").environ.get(
+        "XLA_FLAGS", "")}
+
+    straight = lambda s, r: _limits._max_slope_straight(s, r, 1.0, nodes)
+    c, out["max_slope_climb_compile_s"] = _compile(straight, soil, rover)
+    out["max_slope_climb_run_s"] = _run(c, soil, rover_ab)
+    crossing = lambda s, r, h: _limits._max_slope_crossing(s, r, h, 1.0, nodes)
+    c, out["max_slope_cross_compile_s"] = _compile(crossing, soil, rover, math.pi / 2)
+    out["max_slope_cross_run_s"] = _run(c, soil, rover, math.pi / 3)
+    grad = jax.grad(lambda r, s: _limits._max_slope_straight(s, r, 1.0, nodes).slope)
+    c, out["grad_max_slope_compile_s"] = _compile(grad, rover, soil)
+    out["grad_max_slope_run_s"] = _run(c, rover_ab, soil)
+    design = lambda s, r: _design._design_slope(s, r, 1.0, nodes)
+    c, out["design_slope_compile_s"] = _compile(design, soil, rover)
+    for map_nodes in (8, nodes):
+        cells = lambda s, r, a, h, n=map_nodes: _traversability._map_cells(
+            s, r, a, h, 1.0, n)
+        c, out[f"map_nodes{map_nodes}_compile_s"] = _compile(cells, soil, rover, slopes,
+                                                               headings)
+        out[f"map_nodes{map_nodes}_run_s"] = _run(c, soil, rover, slopes, headings,
+                                                  repeats=1 if not quick else 3)
+    print(f"{'measurement':30} {'seconds':>10}")
     for k, v in out.items():
         if k.endswith("_s"):
-            print(f"{k:28} {v:10.3f}")
-    print(f"(map {n_slopes} x {n_headings}; *_first_s include compilation; CPU)")
+            print(f"{k:30} {v:10.3f}")
+    print(f"(map {n_slopes} x {n_headings}; compile = trace + lower + XLA compile; run = "
+          f"median compiled call; XLA_FLAGS={out['xla_flags']!r}; {jax.devices()[0]})")
     return out
 
 
 if __name__ == "__main__":
+    if "--cache" in sys.argv:
+        jax.config.update("jax_compilation_cache_dir", sys.argv[sys.argv.index("--cache") + 1])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     run(quick="--quick" in sys.argv)
+    np.set_printoptions()

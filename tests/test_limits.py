@@ -103,7 +103,8 @@ _grad = jax.jit(jax.grad(_slope_of))
 
 @pytest.mark.parametrize("motor,torque", [("A", 2.0), ("B", 10.0)])
 def test_gradient_matches_finite_differences(motor, torque):
-    p0 = dict(c=800.0, phi=float(SOIL.phi), mass=35.0, width=0.11, torque=torque, shift=0.01)
+    p0 = {"c": 800.0, "phi": float(SOIL.phi), "mass": 35.0, "width": 0.11, "torque": torque,
+          "shift": 0.01}
     p0 = {k: jnp.asarray(v) for k, v in p0.items()}
     grad = _grad(p0)
     for name in p0:
@@ -224,3 +225,100 @@ def test_required_torque_threshold():
     assert slope_at >= target - 1e-6
     assert limit_below == "mobility"
     assert slope_below < target - math.radians(0.1)
+
+
+# --------------------------------------------------------------------------
+# Truthful status (issue 14, item 1), the torque bound (issue 13, item 3) and
+# one traced solver per compiled function (issue 10, item 2).
+
+#: Issue 14's reproduction: no cohesion and a tiny k_phi, the paper's rover
+#: cannot be carried (each wheel's flat load is 35 kg * g / 4 = 85.8 N).
+WEAK = SOIL.replace(c=0.0, kc=0.0, kphi=50.0)
+CAPACITY = int(tj.RESULTS.load_exceeds_capacity)
+
+
+def test_weak_soil_wheel_cannot_carry_its_load():
+    """The premise, checked on the wheel alone: its sinkage solve fails at 85.8 N."""
+    rover = tj.rovers.ishigami2006("B", "A")
+    load = 35.0 * 9.80665 / 4
+    f = tj.wheel_forces(WEAK, rover.wheel, load, 0.1, 0.0, throw=False)
+    assert int(f.status) == CAPACITY
+    # ... and the capacity (F_z at h -> r) is far below the load: the largest
+    # normal force on the wheel's whole sinkage range.
+    h = jnp.linspace(0.01, 0.999, 50) * 0.09
+    fz = tj.forces_at_sinkage(WEAK, rover.wheel, h, 0.1, 0.0).normal_force
+    assert float(jnp.max(fz)) < 0.5 * load
+
+
+@pytest.mark.parametrize("heading", [0.0, math.pi / 2])
+def test_weak_soil_gives_no_slope(heading):
+    """Climbing and crossing: NaN slope, status load_exceeds_capacity (was 0.008 deg and
+    32.4 deg, both "successful")."""
+    res = tj.max_slope(WEAK, tj.rovers.ishigami2006("B", "A"), heading=heading)
+    assert math.isnan(float(res.slope))
+    assert int(res.status) == CAPACITY
+    assert res.limit == "trafficability"
+
+
+def test_map_marks_unsupported_cells_with_the_reason():
+    """Map on the paper's soil and the weak soil (one compiled map): the weak soil's
+    cells are all non-traversable with reason load_exceeds_capacity; on the paper's
+    soil the map's first failing slope per heading brackets max_slope's limit."""
+    rover = tj.rovers.ishigami2006("B", "A")
+    slopes = np.radians(np.arange(0.0, 40.0, 2.0))
+    headings = np.array([0.0, math.pi / 2])
+    weak = tj.traversability_map(WEAK, rover, slopes, headings)
+    assert np.all(np.asarray(weak.limit_code) != tj.LIMITS.index("none"))
+    assert np.all(weak.reasons() == "load_exceeds_capacity")
+    assert np.all(np.isnan(weak.max_slope_per_heading()))
+    good = tj.traversability_map(SOIL, rover, slopes, headings)
+    step = slopes[1] - slopes[0]
+    for j, h in enumerate(headings):
+        res = tj.max_slope(SOIL, rover, heading=h)
+        last_ok = good.max_slope_per_heading()[j]
+        # The grid's last traversable slope is within one grid step below the limit.
+        assert last_ok <= float(res.slope) + 1e-9 < last_ok + step + 1e-9, h
+        assert tj.LIMITS[good.limit_per_heading()[j]] == res.limit
+    assert set(np.unique(good.reasons())) <= {"none", "trafficability", "tipover"}
+
+
+@pytest.mark.parametrize("motor,torque", [("A", 2.0), ("A", 1.0), ("B", 10.0)])
+def test_torque_bound(motor, torque):
+    """torque_bound = asin(min(1, sum tau / r / (m g))), and max_slope never exceeds it."""
+    rover = tj.rovers.ishigami2006(motor).replace(torque_limit=torque)
+    res = tj.max_slope(SOIL, rover)
+    expected = math.asin(min(1.0, 4 * torque / 0.09 / (35.0 * 9.80665)))
+    assert float(res.torque_bound) == pytest.approx(expected, rel=1e-12)
+    assert float(res.slope) <= float(res.torque_bound)
+
+
+def _count_kernel_traces(monkeypatch, fn):
+    """How often the wheel-force kernel is traced when tracing `fn` (no compile)."""
+    from terrajax import _operating_point
+
+    calls = []
+    kernel = _wheel_forces   # the unpatched kernel (each call patches afresh)
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return kernel(*args, **kwargs)
+
+    monkeypatch.setattr(_operating_point, "_wheel_forces", counting)
+    jax.jit(fn).trace()
+    return len(calls)
+
+
+def test_each_solver_is_traced_once(monkeypatch):
+    """max_slope (both paths) and the map hold one copy of the wheel-force kernel
+    (formerly several: nested roots, fallback starts unrolled in Python)."""
+    from terrajax import _limits, _traversability
+
+    rover = tj.rovers.ishigami2006("B", "A")
+    slopes, headings = jnp.radians(jnp.arange(0.0, 30.0, 5.0)), jnp.array([0.0, 1.0])
+    assert _count_kernel_traces(
+        monkeypatch, lambda: _limits._max_slope_straight(SOIL, rover, 1.0, NODES)) == 1
+    assert _count_kernel_traces(
+        monkeypatch, lambda: _limits._max_slope_crossing(SOIL, rover, 1.0, 1.0, NODES)) == 1
+    assert _count_kernel_traces(
+        monkeypatch, lambda: _traversability._map_cells(SOIL, rover, slopes, headings, 1.0,
+                                                        NODES)) == 1

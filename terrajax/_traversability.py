@@ -1,0 +1,204 @@
+"""Traversability map: operating point and binding criterion on a slope x heading grid.
+
+One compiled call: a scan over increasing slope with all headings batched;
+each row's crossing Newton iteration is warm-started from the row below, and
+cells where that fails are retried from a few cold starts inside one
+`jax.lax.while_loop` over attempts (the balance solver is traced once).
+
+References:
+    G. Ishigami, A. Miwa, K. Nagatani, K. Yoshida, "Terramechanics-based
+    analysis on slope traversability for a planetary exploration rover",
+    ISTS 2006, §4-§5; SPEC.md §6.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._contact import DEFAULT_NODES
+from ._limits import LIMITS, MOBILITY, NONE, TIPOVER, TRAFFICABILITY
+from ._operating_point import kernel_status, placeholder_balance, solve_balance
+from ._params import Soil
+from ._results import RESULTS
+from ._rover import Rover, wheel_loads
+from ._solvers import worst_status
+
+__all__ = ["TraversabilityMap", "traversability_map"]
+
+
+class TraversabilityMap(NamedTuple):
+    """Result of `traversability_map` (arrays of shape (n_slopes, n_headings)).
+
+    Attributes:
+        slopes, headings: Grid axes, rad.
+        limit_code: Per cell, `LIMITS` index of the violated criterion
+            ("none" = traversable); priority tip-over > trafficability >
+            mobility. A cell whose wheel forces failed (the soil cannot carry
+            a wheel: `status` load_exceeds_capacity) is trafficability-limited.
+        slip, slip_angle: Operating point (body slip, body slip angle, rad);
+            NaN where there is none.
+        torque_ratio: max_i T_R,i / tau_i.
+        min_load: Smallest wheel load, N.
+        status: Per cell `RESULTS` code, the worst of its parts (tip-over, no
+            steady state, the wheels' sinkage solves); a heading that lost its
+            steady state keeps the reason at steeper slopes.
+    """
+
+    slopes: np.ndarray
+    headings: np.ndarray
+    limit_code: jax.Array
+    slip: jax.Array
+    slip_angle: jax.Array
+    torque_ratio: jax.Array
+    min_load: jax.Array
+    status: jax.Array
+
+    def max_slope_per_heading(self) -> np.ndarray:
+        """Largest grid slope before the first non-traversable cell, per heading, rad."""
+        ok = np.asarray(self.limit_code) == NONE
+        first_bad = np.where(ok.all(0), len(self.slopes), np.argmin(ok, axis=0))
+        slopes = np.asarray(self.slopes)
+        return np.where(first_bad > 0, slopes[np.maximum(first_bad - 1, 0)], np.nan)
+
+    def limit_per_heading(self) -> np.ndarray:
+        """Code of the first violated criterion along increasing slope, per heading."""
+        code = np.asarray(self.limit_code)
+        ok = code == NONE
+        first_bad = np.argmin(ok, axis=0)
+        return np.where(ok.all(0), NONE, code[first_bad, np.arange(code.shape[1])])
+
+    def reasons(self) -> np.ndarray:
+        """Per cell, why it is (not) traversable: a string array.
+
+        "none" (traversable), "mobility", "trafficability" or "tipover" where
+        the model holds; otherwise the failing status's name (for example
+        "load_exceeds_capacity": the soil cannot carry a wheel).
+        """
+        code = np.asarray(self.limit_code)
+        status = np.asarray(self.status)
+        names = np.array(LIMITS, dtype=object)[code]
+        physical = np.isin(status, [RESULTS.successful, RESULTS.tipover,
+                                    RESULTS.no_steady_state])
+        failed = np.array([RESULTS(int(s)).name for s in status.ravel()],
+                          dtype=object).reshape(status.shape)
+        return np.where(physical, names, failed)
+
+
+#: Cold starts (slip, body slip angle in rad) tried, in order, where the
+#: warm-started Newton iteration of a map cell fails.
+_FALLBACK_GUESSES = ((0.1, 0.0), (0.3, 0.1), (0.3, -0.1))
+
+
+def _solve_row(soil, rover, a, headings, s_max, nodes, guess, alive):
+    """Balance of one map row: the warm start, then the cold starts where it failed.
+
+    A `while_loop` over attempts, not a Python loop: attempt 0 starts every
+    live cell from `guess`, attempt k from `_FALLBACK_GUESSES[k - 1]` only
+    the cells still unconverged; the Newton solver and the wheel-force kernel
+    inside it are traced once, and attempts stop as soon as no cell needs one.
+    """
+    starts = jnp.asarray(_FALLBACK_GUESSES, guess.dtype)
+    n_attempts = starts.shape[0] + 1
+
+    def start_of(k):
+        cold = jnp.broadcast_to(starts[jnp.maximum(k - 1, 0)], guess.shape)
+        return jnp.where(k == 0, guess, cold)
+
+    def attempt(carry):
+        k, best = carry
+        retry = jnp.where(k == 0, alive, alive & ~best.converged)
+        sol = solve_balance(soil, rover, a, headings, s_max, nodes, start_of(k), active=retry)
+        use = jnp.where(k == 0, True, retry & sol.converged)
+
+        def pick(new, old):
+            return jnp.where(use.reshape(use.shape + (1,) * (jnp.ndim(new) - use.ndim)),
+                             new, old)
+        return k + 1, jax.tree_util.tree_map(pick, sol, best)
+
+    def more(carry):
+        k, best = carry
+        return (k == 0) | ((k < n_attempts) & jnp.any(alive & ~best.converged))
+
+    # A placeholder, not an evaluation: the solver is traced once, in the loop.
+    best0 = placeholder_balance(guess, wheel_loads(rover, a, headings))
+    return jax.lax.while_loop(more, attempt, (0, best0))[1]
+
+
+def _map_cells(soil, rover, slopes, headings, s_max, nodes):
+    """Scan over increasing slope, all headings at once, warm-started.
+
+    Each row's Newton iteration starts from the previous row's solution
+    (continuation in alpha: 2-4 steps a row), and cells where that fails are
+    retried from a few cold starts. A heading that has lost its steady state
+    (trafficability, a failed wheel solve) or tipped stays so at steeper
+    slopes (assumed monotone): those cells are not iterated again and keep
+    the reason.
+    """
+    sg = jax.lax.stop_gradient
+    soil, rover = sg(soil), sg(rover)
+    dtype = jnp.result_type(slopes, headings, rover.mass)
+    n_h = headings.shape[0]
+    guess0 = jnp.stack([jnp.full((n_h,), 0.1, dtype), jnp.zeros((n_h,), dtype)], -1)
+
+    def row(carry, alpha):
+        guess, alive, reason = carry
+        a = jnp.full((n_h,), alpha, dtype)
+        sol = _solve_row(soil, rover, a, headings, s_max, nodes, guess, alive)
+        s, b = sol.x[..., 0], sol.x[..., 1]
+        ratio = jnp.max(sol.forces.torque / rover.torque_limit, -1)
+        tipped = jnp.min(sol.loads, -1) <= 0
+        live = worst_status(jnp.where(sol.converged & sol.within, RESULTS.successful,
+                                      RESULTS.no_steady_state),
+                            kernel_status(sol.forces, sol.loads))
+        status = worst_status(jnp.where(tipped, RESULTS.tipover, RESULTS.successful),
+                              jnp.where(alive, live, reason))
+        steady = status == RESULTS.successful
+        code = jnp.where(steady, jnp.where(ratio >= 1.0, MOBILITY, NONE),
+                         jnp.where(status == RESULTS.tipover, TIPOVER, TRAFFICABILITY))
+        nan = jnp.nan
+        out = (code.astype(jnp.int32), jnp.where(steady, s, nan), jnp.where(steady, b, nan),
+               jnp.where(steady, ratio, nan), jnp.min(sol.loads, -1), status)
+        new_guess = jnp.where(steady[:, None], sol.x, guess)
+        new_reason = jnp.where(alive & ~steady, status, reason)
+        return (new_guess, steady, new_reason), out
+
+    init = (guess0, jnp.ones((n_h,), bool), jnp.full((n_h,), RESULTS.successful, jnp.int32))
+    _, out = jax.lax.scan(row, init, slopes.astype(dtype))
+    return out
+
+
+_map_cells_jit = jax.jit(_map_cells, static_argnames=("nodes",))
+
+
+def traversability_map(soil: Soil, rover: Rover, slopes, headings, *, s_max=1.0,
+                       nodes: int = DEFAULT_NODES) -> TraversabilityMap:
+    """Operating point and violated criterion on a slope x heading grid.
+
+    One compiled call: a scan over increasing slope, all headings batched,
+    each row's crossing Newton iteration warm-started from the row below;
+    every cell is classified as traversable, mobility-, trafficability- or
+    tip-over-limited, with its status (`TraversabilityMap.reasons` names
+    it: a soil that cannot carry the rover shows "load_exceeds_capacity").
+    Assumes that a heading which loses its steady state (or tips) at some
+    slope stays so at steeper ones. `slopes` should increase from a gentle
+    slope (0 is fine).
+
+    Args:
+        soil, rover: Parameters.
+        slopes: alpha grid, rad (1-D).
+        headings: psi grid, rad (1-D), from the uphill direction.
+        s_max: Largest admissible slip.
+        nodes: Quadrature nodes per panel.
+
+    Returns:
+        `TraversabilityMap`.
+    """
+    slopes = np.asarray(slopes, float)
+    headings = np.asarray(headings, float)
+    out = _map_cells_jit(soil, rover, jnp.asarray(slopes), jnp.asarray(headings), s_max,
+                         nodes)
+    return TraversabilityMap(slopes, headings, *out)
