@@ -25,7 +25,12 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 
 import terrajax as tj
-from terrajax import _design, _limits, _traversability
+from terrajax import _limits
+
+try:   # the module layout since the solver-layer split
+    from terrajax import _design, _traversability
+except ImportError:   # earlier layout (for before/after comparisons)
+    _design = _traversability = _limits
 
 
 def _compile(fn, *args, static=()):

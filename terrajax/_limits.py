@@ -75,6 +75,9 @@ MOBILITY, TRAFFICABILITY, TIPOVER, NONE = range(4)
 #: TRAFFICABILITY with the failure's status).
 _FAILED = 4
 
+#: Evaluation budget of each bracketed search (Illinois converges in ~10-20).
+_MAX_BRACKET_STEPS = 60
+
 #: Margin below the tip-over angle at which the other limits are searched:
 #: a wheel with N -> 0 has no steady contact to evaluate.
 _TIP_MARGIN = 1e-4
@@ -202,7 +205,7 @@ def _straight_search(soil, rover, s_max, nodes, alpha_hi, with_point: bool,
 
     def final_slope(outer):
         res = bracket_result(outer)
-        alpha_m, alpha_t = _limit_angles(res.root, res.bracketed, alpha_hi)
+        alpha_m, alpha_t, _, _ = _limit_angles(res.root, res.bracketed, alpha_hi)
         slope, code = _combine(alpha_m, alpha_t, alpha_tip_hi)
         # At the trafficability limit the steady slip is s_max: a hair below.
         return slope - jnp.where(code == TRAFFICABILITY, 1e-9, 0.0)
@@ -224,7 +227,9 @@ def _straight_search(soil, rover, s_max, nodes, alpha_hi, with_point: bool,
         inner = bracket_update(st.inner, slip_eval, pull, tol, aux=torque,
                                active=~is_t & (phase <= 1))
         inner_res = bracket_result(inner)
-        inner_done = inner.done & ~is_t
+        # A slip search that has used its budget counts as finished (its
+        # status says so through the bracket's own `done` flag).
+        inner_done = (inner.done | (inner.k >= _MAX_BRACKET_STEPS)) & ~is_t
         # Outer step: the trafficability row every pass, the mobility row when
         # its slip search has finished.
         g = jnp.where(is_t, -pull, inner_res.aux)
@@ -233,11 +238,11 @@ def _straight_search(soil, rover, s_max, nodes, alpha_hi, with_point: bool,
         alpha = jnp.where(outer_step, bracket_point(outer), st.alpha)
         slip_m = jnp.where(outer_step & ~is_t, inner_res.root, st.slip_m)
         kstat_new = jnp.where(outer_step, kstat, st.kstat)
-        inner = jax.tree_util.tree_map(
-            lambda fresh, cur: jnp.where(outer_step | (searching & jnp.all(outer.done)), fresh,
-                                         cur), fresh_inner, inner)
+        all_done = jnp.all(outer.done | (outer.k >= _MAX_BRACKET_STEPS))
+        restart = outer_step | (searching & all_done)
+        inner = jax.tree_util.tree_map(lambda fresh, cur: jnp.where(restart, fresh, cur),
+                                       fresh_inner, inner)
         # Phases: both searches done -> slip at the final slope -> forces there.
-        all_done = jnp.all(outer.done)
         new_phase = jnp.where(searching & all_done, 3 - 2 * with_point,
                               jnp.where((phase == 1) & inner_done[1], 2,
                                         jnp.where(phase == 2, 3, phase)))
@@ -255,7 +260,11 @@ def _straight_search(soil, rover, s_max, nodes, alpha_hi, with_point: bool,
 
 
 def _limit_angles(alpha, bracketed, alpha_hi):
-    """(mobility, trafficability) angles from the roots; pi/2 where not reached."""
+    """(mobility, trafficability) angles from the roots; pi/2 where not reached.
+
+    Returns:
+        (alpha_m, alpha_t, m_found, t_found): the flags mark real roots.
+    """
     a_t, a_m = alpha[0], alpha[1]
     t_found = bracketed[0]
     m_flat = ~bracketed[1] & (a_m == 0)
@@ -263,7 +272,7 @@ def _limit_angles(alpha, bracketed, alpha_hi):
     m_found = bracketed[1] & (a_m < jnp.where(t_found, a_t, alpha_hi))
     half = jnp.asarray(0.5 * math.pi, alpha.dtype)
     return (jnp.where(m_found, a_m, jnp.where(m_flat, 0.0, half)),
-            jnp.where(t_found, a_t, half))
+            jnp.where(t_found, a_t, half), m_found, t_found)
 
 
 def _straight_limits(soil, rover, s_max, nodes, with_point: bool = False):
@@ -283,9 +292,7 @@ def _straight_limits(soil, rover, s_max, nodes, with_point: bool = False):
     alpha_hi = sg(jnp.minimum(alpha_tip, 0.5 * math.pi) - _TIP_MARGIN).astype(dtype)
     st, alpha, bracketed, outer_status = _straight_search(sg(soil), sg(rover), s_max, nodes,
                                                           alpha_hi, with_point)
-    alpha_m0, alpha_t0 = _limit_angles(alpha, bracketed, alpha_hi)
-    m_found = (alpha_m0 == alpha[1]) & bracketed[1]
-    t_found = bracketed[0]
+    alpha_m0, alpha_t0, m_found, t_found = _limit_angles(alpha, bracketed, alpha_hi)
     # Masked rows get a harmless point to linearise at (double-where).
     z = jnp.stack([jnp.where(m_found, st.slip_m[1], 0.5 * s_max),
                    jnp.where(m_found, alpha[1], 0.5 * alpha_hi),
@@ -327,7 +334,7 @@ def _max_slope_straight(soil, rover, s_max, nodes):
     binding_search = jnp.where(code <= TRAFFICABILITY, outer_status[row], RESULTS.successful)
     binding_kernel = jnp.where(code <= TRAFFICABILITY, st.kstat[row], RESULTS.successful)
     status = worst_status(binding_search, binding_kernel, kernel_status(forces, loads),
-                          jnp.where(jnp.isfinite(slope), RESULTS.successful,
+                          jnp.where(jnp.isfinite(slope) & (st.phase == 3), RESULTS.successful,
                                     RESULTS.max_steps_reached))
     failed = status != RESULTS.successful
     nan = jnp.full_like(slope, jnp.nan)
