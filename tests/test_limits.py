@@ -322,3 +322,24 @@ def test_each_solver_is_traced_once(monkeypatch):
     assert _count_kernel_traces(
         monkeypatch, lambda: _traversability._map_cells(SOIL, rover, slopes, headings, 1.0,
                                                         NODES)) == 1
+
+
+def test_crossing_mobility_gradient_matches_finite_differences():
+    """Crossing (heading 0.6 rad, Motor-A: mobility-limited), the slope's derivative
+    through the joint implicit root (slip, body slip angle, slope) against central
+    differences of the bisection result (step 1e-4 relative)."""
+    base = tj.rovers.ishigami2006("A", "A")
+    heading = 0.6
+
+    def slope(p):
+        rover = tj._rover._unchecked_replace(base, mass=p[0], torque_limit=p[1])
+        return tj.max_slope(SOIL.replace(c=p[2]), rover, heading=heading).slope
+
+    p0 = jnp.array([35.0, 2.0, 800.0])
+    assert tj.max_slope(SOIL, base, heading=heading).limit == "mobility"
+    grad = jax.jit(jax.grad(slope))(p0)
+    for i, rel in enumerate((1e-4, 1e-4, 2e-3)):   # c barely matters: FD noise
+        h = 1e-4 * float(p0[i])
+        e = jnp.zeros(3).at[i].set(h)
+        fd = (float(slope(p0 + e)) - float(slope(p0 - e))) / (2 * h)
+        assert float(grad[i]) == pytest.approx(fd, rel=rel), i
