@@ -405,6 +405,38 @@ def _check_domain(name: str, value, ok, rule: str) -> None:
         raise ValueError(f"{name} must be {rule}, got {float(arr[tuple(idx)])!r}{where}")
 
 
+def as_state_arrays(named: dict) -> tuple:
+    """Lists and tuples as arrays, and one broadcast shape that names its culprits.
+
+    Args:
+        named: argument name -> value (scalars, arrays, lists; tracers pass).
+
+    Returns:
+        (values, shape): the values with lists/tuples made arrays, and their
+        broadcast shape.
+
+    Raises:
+        ValueError: the shapes do not broadcast; the message names each
+            argument with its shape.
+    """
+    values = {k: (jnp.asarray(v) if isinstance(v, (list, tuple)) else v)
+              for k, v in named.items()}
+    try:
+        shape = jnp.broadcast_shapes(*(jnp.shape(v) for v in values.values()))
+    except ValueError:
+        shapes = ", ".join(f"{k} {tuple(jnp.shape(v))}" for k, v in values.items())
+        raise ValueError(f"inputs do not broadcast together: {shapes}") from None
+    return values, shape
+
+
+def empty_forces(shape, dtype) -> WheelForces:
+    """The result for a zero-size batch: empty arrays of the broadcast shape."""
+    z = jnp.zeros(shape, dtype)
+    return WheelForces(drawbar_pull=z, side_force=z, normal_force=z, torque=z, sinkage=z,
+                       theta_f=z, theta_r=z, theta_m=z, status=jnp.zeros(shape, jnp.int32),
+                       num_steps=jnp.zeros(shape, jnp.int32))
+
+
 def validate_state(soil: Soil, wheel: Wheel, slip, slip_angle, gravity) -> None:
     """Raise a clear ValueError for concrete out-of-domain inputs."""
     _check_domain("slip", slip, lambda v: (v >= -1) & (v <= 1), "in [-1, 1]")
@@ -489,13 +521,28 @@ def forces_at_sinkage(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle,
     References:
         Ishigami et al. (2006), eqs. (3)-(8); SPEC.md §4-§5.
     """
+    args, shape = as_state_arrays(dict(sinkage=sinkage, slip=slip, slip_angle=slip_angle,
+                                       gravity=gravity, **_field_shapes(soil, wheel)))
+    sinkage, slip, slip_angle, gravity = (args[k] for k in ("sinkage", "slip", "slip_angle",
+                                                            "gravity"))
     validate_state(soil, wheel, slip, slip_angle, gravity)
     h = check_finite_array("sinkage", sinkage)
     if h is not None:
-        radius = np.asarray(wheel.radius, float) if is_concrete(wheel.radius) else None
         _check_domain("sinkage", h, lambda v: v > 0, "> 0 m")
-        if radius is not None and np.any(np.broadcast_arrays(h, radius)[0]
-                                         >= np.broadcast_arrays(h, radius)[1]):
-            raise ValueError(f"sinkage must be < wheel radius {wheel.radius!r} m, got "
-                             f"{np.max(h)!r}")
+        if is_concrete(wheel.radius):
+            h_b, r_b = np.broadcast_arrays(h, np.asarray(wheel.radius, float))
+            deep = h_b >= r_b
+            if deep.any():
+                idx = tuple(int(i) for i in np.argwhere(deep)[0])
+                raise ValueError(f"sinkage must be < wheel radius {float(r_b[idx])!r} m, got "
+                                 f"{float(h_b[idx])!r}" + (f" at index {idx}" if idx else ""))
+    if 0 in shape:
+        return empty_forces(shape, jnp.result_type(sinkage, slip, slip_angle, float))
     return _forces_at_sinkage_jit(soil, wheel, sinkage, slip, slip_angle, gravity, nodes)
+
+
+def _field_shapes(soil: Soil, wheel: Wheel) -> dict:
+    """Array-valued soil and wheel fields, named for broadcast errors."""
+    fields = {f"Soil.{k}": v for k, v in soil.as_dict().items()}
+    fields.update({"Wheel.radius": wheel.radius, "Wheel.width": wheel.width})
+    return {k: v for k, v in fields.items() if jnp.ndim(v) > 0}

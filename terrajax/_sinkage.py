@@ -35,7 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._contact import (DEFAULT_NODES, REFERENCE_NODES, WheelForces, _check_domain,
-                       contact_integrals, state_is_valid, validate_state)
+                       _field_shapes, as_state_arrays, contact_integrals, empty_forces,
+                       state_is_valid, validate_state)
 from ._params import Soil, Wheel, is_concrete
 from ._results import RESULTS
 
@@ -267,8 +268,14 @@ def wheel_forces(soil: Soil, wheel: Wheel, load, slip, slip_angle, gravity=9.806
     References:
         Ishigami et al. (2006), §2; SPEC.md §5.
     """
+    args, shape = as_state_arrays(dict(load=load, slip=slip, slip_angle=slip_angle,
+                                       gravity=gravity, **_field_shapes(soil, wheel)))
+    load, slip, slip_angle, gravity = (args[k] for k in ("load", "slip", "slip_angle",
+                                                         "gravity"))
     validate_state(soil, wheel, slip, slip_angle, gravity)
     _check_domain("load", load, lambda v: v > 0, "> 0 N")
+    if 0 in shape:
+        return empty_forces(shape, jnp.result_type(load, slip, slip_angle, float))
     out = _wheel_forces_jit(soil, wheel, load, slip, slip_angle, gravity, nodes)
     if throw and is_concrete(out.status):
         status = np.asarray(out.status)

@@ -370,3 +370,19 @@ def test_traced_out_of_domain_soil_is_invalid_input():
         assert list(status[:-1]) == [tj.RESULTS.invalid_input] * len(BAD_SOIL_FIELDS), status
         assert np.all(np.isnan(np.asarray(out.drawbar_pull)[:-1]))
         assert status[-1] == tj.RESULTS.successful and np.isfinite(out.drawbar_pull[-1])
+
+
+def test_friendly_inputs_lists_empty_and_named_shape_errors():
+    # Issue 14: lists are arrays, empty batches are empty results, shape
+    # mismatches and a too-deep sinkage name the offending argument and value.
+    lists = tj.wheel_forces(REGOLITH, PAPER_WHEEL, [40.0, 64.7], [0.1, 0.3], (0.0, 0.2))
+    arrays = tj.wheel_forces(REGOLITH, PAPER_WHEEL, np.array([40.0, 64.7]),
+                             np.array([0.1, 0.3]), np.array([0.0, 0.2]))
+    np.testing.assert_array_equal(lists.drawbar_pull, arrays.drawbar_pull)
+    empty = tj.wheel_forces(REGOLITH, PAPER_WHEEL, np.zeros((0, 3)) + 40.0, 0.2, 0.1)
+    assert empty.drawbar_pull.shape == (0, 3) and empty.status.shape == (0, 3)
+    assert tj.forces_at_sinkage(REGOLITH, PAPER_WHEEL, [], 0.2, 0.1).sinkage.shape == (0,)
+    with pytest.raises(ValueError, match=r"load \(3,\), slip \(4,\)"):
+        tj.wheel_forces(REGOLITH, PAPER_WHEEL, np.full(3, 40.0), np.zeros(4), 0.1)
+    with pytest.raises(ValueError, match=r"got 0.2 at index \(1,\)"):
+        tj.forces_at_sinkage(REGOLITH, PAPER_WHEEL, [0.01, 0.2, 0.03], 0.1, 0.1)
