@@ -166,7 +166,8 @@ def run(quick: bool = False, budget_s: float = 120.0, n_states: int | None = Non
             o = numpy_wheel_forces(soil_dict, RADIUS, WIDTH, sub["load"], sub["slip"],
                                    sub["slip_angle"], **kw)
             outs[name] = {k: np.asarray(o[k])[:n_sp] for k in ref}
-    scaling = _core_scaling(n, 3 if quick else 7)
+    # Two more processes, each compiling the kernel: not in a smoke run.
+    scaling = {"skipped": "quick run"} if quick else _core_scaling(n, 7)
 
     sizes = dict({k: n for k in levels}, numpy_f64_default=n_np, numpy_f64_reference=n_np,
                  scipy_pointwise_f64=n_sp)

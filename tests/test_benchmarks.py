@@ -22,12 +22,16 @@ def test_quick_run_writes_expected_json(tmp_path):
     env_keys = {"date", "commit", "platform", "device_kind", "jax", "numpy"}
     assert env_keys <= set(run["environment"])
     contact = run["benchmarks"]["contact"]["candidates"]
-    assert set(contact) == {"terrajax_f64", "terrajax_f32", "numpy_f64", "scipy_pointwise_f64"}
+    assert set(contact) == {"terrajax_f64", "terrajax_f64_reference", "terrajax_f32",
+                            "numpy_f64_default", "numpy_f64_reference", "scipy_pointwise_f64"}
+    # The level-matched NumPy baseline met the default level on the SciPy subset.
+    assert contact["numpy_f64_default"]["max_err_vs_scipy"] <= 1e-7
     for name, c in contact.items():
         assert {"median", "p25", "p75", "n"} <= set(c["timing"])
         assert c["states_per_s"] > 0
     assert contact["terrajax_f64"]["compile_s"] > 0
-    assert contact["terrajax_f64"]["max_err_vs_scipy"] < 1e-8
+    assert contact["terrajax_f64"]["max_err_vs_scipy"] <= 1e-7
+    assert contact["terrajax_f64_reference"]["max_err_vs_scipy"] <= 1e-10
     assert contact["terrajax_f32"]["dtype"] == "float32"
     (size,) = run["benchmarks"]["sweep"]["sizes"]
     assert size["size"] == 1000 and size["successful"] == 1000
