@@ -25,12 +25,15 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 
 import terrajax as tj
-from terrajax import _limits
 
 try:   # the module layout since the solver-layer split
-    from terrajax import _design, _traversability
+    from terrajax import _climb, _crossing, _design, _traversability
 except ImportError:   # earlier layout (for before/after comparisons)
-    _design = _traversability = _limits
+    from terrajax import _limits
+
+    _climb = _crossing = _design = _traversability = _limits
+    _limits.max_slope_climbing = _limits._max_slope_straight
+    _limits.max_slope_crossing = _limits._max_slope_crossing
 
 
 def _compile(fn, *args, static=()):
@@ -62,13 +65,13 @@ def run(quick: bool = False) -> dict:
     out = {"map_shape": (n_slopes, n_headings), "xla_flags": __import__("os").environ.get(
         "XLA_FLAGS", "")}
 
-    straight = lambda s, r: _limits._max_slope_straight(s, r, 1.0, nodes)
+    straight = lambda s, r: _climb.max_slope_climbing(s, r, 1.0, nodes)
     c, out["max_slope_climb_compile_s"] = _compile(straight, soil, rover)
     out["max_slope_climb_run_s"] = _run(c, soil, rover_ab)
-    crossing = lambda s, r, h: _limits._max_slope_crossing(s, r, h, 1.0, nodes)
+    crossing = lambda s, r, h: _crossing.max_slope_crossing(s, r, h, 1.0, nodes)
     c, out["max_slope_cross_compile_s"] = _compile(crossing, soil, rover, math.pi / 2)
     out["max_slope_cross_run_s"] = _run(c, soil, rover, math.pi / 3)
-    grad = jax.grad(lambda r, s: _limits._max_slope_straight(s, r, 1.0, nodes).slope)
+    grad = jax.grad(lambda r, s: _climb.max_slope_climbing(s, r, 1.0, nodes).slope)
     c, out["grad_max_slope_compile_s"] = _compile(grad, rover, soil)
     out["grad_max_slope_run_s"] = _run(c, rover_ab, soil)
     design = lambda s, r: _design._design_slope(s, r, 1.0, nodes)

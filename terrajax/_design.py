@@ -15,12 +15,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._climb import straight_limits
 from ._contact import DEFAULT_NODES
-from ._limits import LIMITS, _combine, _straight_limits, max_slope
+from ._limits import LIMITS, max_slope
 from ._operating_point import _operating_point
 from ._params import Soil, Wheel
 from ._rover import Rover
 from ._sinkage import _wheel_forces_jit
+from ._slope_result import combine_limits
 
 __all__ = [
     "DesignResult",
@@ -177,8 +179,8 @@ class DesignResult(NamedTuple):
 
 def _design_slope(soil, rover, s_max, nodes):
     """Straight-climb slope and its limit code, without the operating point."""
-    alpha_m, alpha_t, alpha_tip, _, _ = _straight_limits(soil, rover, s_max, nodes)
-    return _combine(alpha_m, alpha_t, alpha_tip)
+    alpha_m, alpha_t, alpha_tip, _, _ = straight_limits(soil, rover, s_max, nodes)
+    return combine_limits(alpha_m, alpha_t, alpha_tip)
 
 
 # Compiled once per (rover pytree structure, dtypes, nodes): every

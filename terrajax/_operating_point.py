@@ -83,7 +83,7 @@ def wheel_kinematics(rover: Rover, slip, slip_angle):
     return jnp.clip(wheel_slip, -1.0, 1.0), beta
 
 
-def _rover_forces(soil, rover, loads, slip, slip_angle, nodes):
+def rover_forces(soil, rover, loads, slip, slip_angle, nodes):
     """Wheel forces of every wheel at body (slip, slip_angle) and given loads."""
     wslip, wbeta = wheel_kinematics(rover, slip, slip_angle)
     # Keep the kernel in its domain where a wheel is unloaded (tip-over cells,
@@ -95,7 +95,7 @@ def _rover_forces(soil, rover, loads, slip, slip_angle, nodes):
     return _wheel_forces(soil, rover.wheel, safe, wslip, wbeta, rover.gravity, nodes)
 
 
-def _traction(rover, forces, slip_angle):
+def traction(rover, forces, slip_angle):
     """Sum over wheels of R(delta_i) (F_x, -F_y), body frame, N: (..., 2)."""
     c, s = jnp.cos(rover.steering_angles), jnp.sin(rover.steering_angles)
     fx, fy = forces.drawbar_pull, -forces.side_force
@@ -108,11 +108,11 @@ def balance_residual(soil, rover, slope, heading, slip, slip_angle, nodes=DEFAUL
     sum_i R(delta_i) (F_x,i, -F_y,i) / (m g) - sin(alpha) (cos psi, sin psi).
     """
     loads = wheel_loads(rover, slope, heading)
-    forces = _rover_forces(soil, rover, loads, slip, slip_angle, nodes)
+    forces = rover_forces(soil, rover, loads, slip, slip_angle, nodes)
     weight = rover.mass * rover.gravity
     need = jnp.sin(slope)[..., None] * jnp.stack(
         jnp.broadcast_arrays(jnp.cos(heading), jnp.sin(heading)), -1)
-    return _traction(rover, forces, slip_angle) / weight[..., None] - need
+    return traction(rover, forces, slip_angle) / weight[..., None] - need
 
 
 
@@ -207,7 +207,7 @@ def compose_operating_point(rover, slope, heading, slip, slip_angle, loads, forc
     weight = rover.mass * rover.gravity
     need = jnp.sin(slope)[..., None] * jnp.stack(
         jnp.broadcast_arrays(jnp.cos(heading), jnp.sin(heading)), -1)
-    residual = _traction(rover, forces, slip_angle) / weight - need
+    residual = traction(rover, forces, slip_angle) / weight - need
     tipped = jnp.min(loads, -1) <= 0
     status = worst_status(jnp.where(tipped, RESULTS.tipover, RESULTS.successful),
                           jnp.where(steady, RESULTS.successful, RESULTS.no_steady_state),
@@ -221,7 +221,7 @@ def _straight_pull(s, params, consts, *, nodes):
     """Climbing straight up: sum F_x(s, N_i) / (m g) - sin(alpha), elementwise in s."""
     soil, rover, slope = params
     loads = wheel_loads(rover, slope, 0.0)
-    forces = _rover_forces(soil, rover, loads, s, 0.0, nodes)
+    forces = rover_forces(soil, rover, loads, s, 0.0, nodes)
     return jnp.sum(forces.drawbar_pull, -1) / (rover.mass * rover.gravity) - jnp.sin(slope)
 
 
@@ -274,8 +274,8 @@ def _balance_fn(soil, rover, slope, heading, nodes):
         jnp.broadcast_arrays(jnp.cos(heading), jnp.sin(heading)), -1)
 
     def f(x):
-        forces = _rover_forces(soil, rover, loads, x[..., 0], x[..., 1], nodes)
-        return _traction(rover, forces, x[..., 1]) / weight[..., None] - need, forces
+        forces = rover_forces(soil, rover, loads, x[..., 0], x[..., 1], nodes)
+        return traction(rover, forces, x[..., 1]) / weight[..., None] - need, forces
     return f, loads
 
 
@@ -344,7 +344,7 @@ def attach_balance_derivative(soil, rover, slope, heading, nodes, sol: BalanceSo
     return x_out[..., 0], x_out[..., 1]
 
 
-def _is_straight(rover, heading) -> bool:
+def is_straight(rover, heading) -> bool:
     """Straight climbing (psi = 0, no steering) known at trace time?"""
     if not is_concrete(heading) or np.any(np.asarray(heading) != 0):
         return False
@@ -366,7 +366,7 @@ def _operating_point(soil, rover, slope, heading, s_max, nodes, straight, guess=
         steady = sol.converged & sol.within
     # The forces again, with the derivative of the solution (the iteration's
     # own forces carry none).
-    forces = _rover_forces(soil, rover, loads, slip, slip_angle, nodes)
+    forces = rover_forces(soil, rover, loads, slip, slip_angle, nodes)
     return compose_operating_point(rover, slope, heading, slip, slip_angle, loads, forces,
                                    steady)
 
@@ -408,4 +408,4 @@ def operating_point(soil: Soil, rover: Rover, slope, heading=0.0, *, s_max=1.0,
     check_finite_array("slope", slope)
     check_finite_array("heading", heading)
     return _operating_point_jit(soil, rover, slope, heading, s_max, nodes,
-                                _is_straight(rover, heading))
+                                is_straight(rover, heading))

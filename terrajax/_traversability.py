@@ -88,6 +88,9 @@ class TraversabilityMap(NamedTuple):
         return np.where(physical, names, failed)
 
 
+#: Newton passes per attempt.
+_MAX_STEPS = 30
+
 #: Cold starts (slip, body slip angle in rad) tried, in order, where the
 #: warm-started Newton iteration of a map cell fails.
 _FALLBACK_GUESSES = ((0.1, 0.0), (0.3, 0.1), (0.3, -0.1))
@@ -111,7 +114,8 @@ def _solve_row(soil, rover, a, headings, s_max, nodes, guess, alive):
     def attempt(carry):
         k, best = carry
         retry = jnp.where(k == 0, alive, alive & ~best.converged)
-        sol = solve_balance(soil, rover, a, headings, s_max, nodes, start_of(k), active=retry)
+        sol = solve_balance(soil, rover, a, headings, s_max, nodes, start_of(k), active=retry,
+                            max_steps=_MAX_STEPS)
         use = jnp.where(k == 0, True, retry & sol.converged)
 
         def pick(new, old):

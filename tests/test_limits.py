@@ -311,14 +311,14 @@ def _count_kernel_traces(monkeypatch, fn):
 def test_each_solver_is_traced_once(monkeypatch):
     """max_slope (both paths) and the map hold one copy of the wheel-force kernel
     (formerly several: nested roots, fallback starts unrolled in Python)."""
-    from terrajax import _limits, _traversability
+    from terrajax import _climb, _crossing, _traversability
 
     rover = tj.rovers.ishigami2006("B", "A")
     slopes, headings = jnp.radians(jnp.arange(0.0, 30.0, 5.0)), jnp.array([0.0, 1.0])
     assert _count_kernel_traces(
-        monkeypatch, lambda: _limits._max_slope_straight(SOIL, rover, 1.0, NODES)) == 1
+        monkeypatch, lambda: _climb.max_slope_climbing(SOIL, rover, 1.0, NODES)) == 1
     assert _count_kernel_traces(
-        monkeypatch, lambda: _limits._max_slope_crossing(SOIL, rover, 1.0, 1.0, NODES)) == 1
+        monkeypatch, lambda: _crossing.max_slope_crossing(SOIL, rover, 1.0, 1.0, NODES)) == 1
     assert _count_kernel_traces(
         monkeypatch, lambda: _traversability._map_cells(SOIL, rover, slopes, headings, 1.0,
                                                         NODES)) == 1
