@@ -62,86 +62,11 @@ from ._rows import (
     pad_rows,
     row_labels,
 )
-from ._transforms import DEFAULT_FREE, LOG_FLOOR, SOIL_FIELDS, Spec, inverse, kind_of
+from ._start import resolve_soil, setup
+from ._transforms import DEFAULT_FREE, LOG_FLOOR, Spec
 
 __all__ = ["fit_soil", "fit_soil_batch", "FitResult", "AngleStats", "IdentifiabilityWarning",
            "DEFAULT_FREE", "FitOptions"]
-
-_DEFAULT_INITIAL = "ishigami2006-regolith"
-
-
-def _resolve_soil(soil) -> tj.Soil:
-    if soil is None:
-        return tj.soils.get(_DEFAULT_INITIAL)
-    if isinstance(soil, tj.Soil):
-        return soil
-    return tj.load_soil(soil)
-
-
-def _setup(initial, free, fixed, widths, starts):
-    """Base soil, spec, scales, start vectors and identifiability notes."""
-    base = _resolve_soil(initial)
-    base = tj.Soil(**{k: float(v) for k, v in base.as_dict().items()})
-    fixed = dict(fixed or {})
-    for name in list(free) + list(fixed):
-        if name not in SOIL_FIELDS:
-            raise ValueError(f"unknown soil field {name!r}; fields: {', '.join(SOIL_FIELDS)}")
-    if fixed:
-        base = base.replace(**{k: float(v) for k, v in fixed.items()})
-    free = tuple(f for f in SOIL_FIELDS if f in set(free) and f not in fixed)
-    if not free:
-        raise ValueError("no free parameters: every requested field is fixed")
-    notes: list[str] = []
-    combined = False
-    unique_w = np.unique(np.asarray(widths, float))
-    if "kc" in free and "kphi" in free and unique_w.size == 1:
-        b = float(unique_w[0])
-        k_eff = float(base.kc) / b + float(base.kphi)
-        if k_eff <= 0:
-            raise ValueError(f"initial kc/b + kphi = {k_eff!r} <= 0 for width b={b} m")
-        base = base.replace(kc=0.0, kphi=k_eff)
-        free = tuple(f for f in free if f != "kc")
-        combined = True
-        msg = (f"kc and kphi are not separately identifiable from logs of a single wheel width "
-               f"(b = {b} m): only K = kc/b + kphi enters the model. Fitted K as 'kphi_eff' "
-               "(the fitted soil has kc = 0, kphi = K, exact for this width only); "
-               "fit logs of two or more widths jointly to separate them.")
-        notes.append(msg)
-        warnings.warn(msg, IdentifiabilityWarning, stacklevel=3)
-    base_vals = {k: float(v) for k, v in base.as_dict().items()}
-    kinds = tuple(kind_of(f, base_vals[f]) for f in free)
-    scales = np.array([max(abs(base_vals[f]), 1e3) if k == "lin" else 1.0
-                       for f, k in zip(free, kinds)])
-    spec = Spec(free, kinds)
-
-    def to_u(soil_vals):
-        return np.array([inverse(k, soil_vals[f], s, soil_vals["a0"], f)
-                         for f, k, s in zip(free, kinds, scales)])
-
-    u0 = to_u(base_vals)
-    if isinstance(starts, int):
-        if starts < 1:
-            raise ValueError(f"starts must be >= 1, got {starts}")
-        # Deterministic spread: sign patterns of a Sylvester-Hadamard matrix,
-        # half a unit in transformed space (a factor ~1.65 on log fields).
-        size = 1 << max(1, (len(free) - 1).bit_length())
-        had = np.array([[1.0]])
-        while had.shape[0] < size:
-            had = np.block([[had, had], [had, -had]])
-        rows_u = [u0] + [u0 + 0.5 * had[(k % (size - 1)) + 1, :len(free)] * (1 if k < size else -1)
-                         for k in range(starts - 1)]
-    else:
-        rows_u = []
-        for s in starts:
-            s = _resolve_soil(s)
-            vals = dict({k: float(v) for k, v in s.as_dict().items()}, **dict(fixed))
-            if combined:
-                vals["kphi"] = vals["kc"] / float(unique_w[0]) + vals["kphi"]
-            rows_u.append(to_u(vals))
-        if not rows_u:
-            raise ValueError("starts is empty")
-    return base, spec, scales, np.stack(rows_u), combined, notes
-
 
 def _check_rows(n_rows: int, spec: Spec, n_excluded: int, what: str = "the log") -> None:
     """A fit needs at least one row per free parameter."""
@@ -291,7 +216,7 @@ def fit_soil(
     opts = resolve_options(options, overrides, "fit_soil")
     logs, excluded = exclude_out_of_domain(check_logs(log_or_logs), opts.out_of_domain)
     rows = joint_rows(logs, opts.rel_floor)
-    base, spec, scales, u_starts, combined, notes = _setup(initial, free, fixed, rows.width,
+    base, spec, scales, u_starts, combined, notes = setup(initial, free, fixed, rows.width,
                                                            opts.starts)
     _check_rows(rows.slip.shape[0], spec, len(excluded))
     length, chunk = bucket(rows.slip.shape[0], int(opts.chunk_size))
@@ -367,7 +292,7 @@ def fit_soil_batch(
                          "several; kc/kphi identifiability must agree; fit them separately")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        base, spec, scales, u_starts, combined, notes = _setup(initial, free, fixed,
+        base, spec, scales, u_starts, combined, notes = setup(initial, free, fixed,
                                                                parts[0].width, opts.starts)
     if combined:
         # The combination depends on each log's width: redo the start per log below.
@@ -386,7 +311,7 @@ def fit_soil_batch(
     per_log = np.repeat(np.asarray(u_starts)[None], len(parts), axis=0)
     if combined:
         # K = kc/b + kphi depends on each log's width: shift each log's kphi start.
-        init = _resolve_soil(initial)
+        init = resolve_soil(initial)
         init = init.replace(**{k: float(v) for k, v in dict(fixed or {}).items()})
         k_idx = spec.free.index("kphi")
         for i, part in enumerate(parts):

@@ -1,0 +1,108 @@
+"""Start of a fit: the base soil, the free set and its transforms, the starts.
+
+`setup` resolves the initial soil, applies `fixed`, folds kc into
+K = kc/b + kphi when one wheel width cannot separate them (warning with an
+`IdentifiabilityWarning`), picks each free parameter's transform and builds
+the start vectors in transformed space.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+import terrajax as tj
+
+from ._result import IdentifiabilityWarning
+from ._transforms import SOIL_FIELDS, Spec, inverse, kind_of
+
+__all__ = ["resolve_soil", "setup"]
+
+_DEFAULT_INITIAL = "ishigami2006-regolith"
+
+
+def resolve_soil(soil) -> tj.Soil:
+    """The initial soil: a `terrajax.Soil`, a preset name or TOML path, or the default."""
+    if soil is None:
+        return tj.soils.get(_DEFAULT_INITIAL)
+    if isinstance(soil, tj.Soil):
+        return soil
+    return tj.load_soil(soil)
+
+
+def setup(initial, free, fixed, widths, starts):
+    """Base soil, spec, scales, start vectors and identifiability notes.
+
+    Args:
+        initial: Initial soil (see `resolve_soil`).
+        free: Soil fields to fit.
+        fixed: Field -> value (SI) held fixed.
+        widths: Wheel width (m) of every row.
+        starts: Number of starts, or start soils.
+
+    Returns:
+        (base soil, Spec, per-parameter scales, (k, p) starts, whether kc was
+        folded into kphi, notes).
+    """
+    base = resolve_soil(initial)
+    base = tj.Soil(**{k: float(v) for k, v in base.as_dict().items()})
+    fixed = dict(fixed or {})
+    for name in list(free) + list(fixed):
+        if name not in SOIL_FIELDS:
+            raise ValueError(f"unknown soil field {name!r}; fields: {', '.join(SOIL_FIELDS)}")
+    if fixed:
+        base = base.replace(**{k: float(v) for k, v in fixed.items()})
+    free = tuple(f for f in SOIL_FIELDS if f in set(free) and f not in fixed)
+    if not free:
+        raise ValueError("no free parameters: every requested field is fixed")
+    notes: list[str] = []
+    combined = False
+    unique_w = np.unique(np.asarray(widths, float))
+    if "kc" in free and "kphi" in free and unique_w.size == 1:
+        b = float(unique_w[0])
+        k_eff = float(base.kc) / b + float(base.kphi)
+        if k_eff <= 0:
+            raise ValueError(f"initial kc/b + kphi = {k_eff!r} <= 0 for width b={b} m")
+        base = base.replace(kc=0.0, kphi=k_eff)
+        free = tuple(f for f in free if f != "kc")
+        combined = True
+        msg = (f"kc and kphi are not separately identifiable from logs of a single wheel width "
+               f"(b = {b} m): only K = kc/b + kphi enters the model. Fitted K as 'kphi_eff' "
+               "(the fitted soil has kc = 0, kphi = K, exact for this width only); "
+               "fit logs of two or more widths jointly to separate them.")
+        notes.append(msg)
+        warnings.warn(msg, IdentifiabilityWarning, stacklevel=3)  # the caller of fit_soil
+    base_vals = {k: float(v) for k, v in base.as_dict().items()}
+    kinds = tuple(kind_of(f, base_vals[f]) for f in free)
+    scales = np.array([max(abs(base_vals[f]), 1e3) if k == "lin" else 1.0
+                       for f, k in zip(free, kinds)])
+    spec = Spec(free, kinds)
+
+    def to_u(soil_vals):
+        return np.array([inverse(k, soil_vals[f], s, soil_vals["a0"], f)
+                         for f, k, s in zip(free, kinds, scales)])
+
+    u0 = to_u(base_vals)
+    if isinstance(starts, int):
+        if starts < 1:
+            raise ValueError(f"starts must be >= 1, got {starts}")
+        # Deterministic spread: sign patterns of a Sylvester-Hadamard matrix,
+        # half a unit in transformed space (a factor ~1.65 on log fields).
+        size = 1 << max(1, (len(free) - 1).bit_length())
+        had = np.array([[1.0]])
+        while had.shape[0] < size:
+            had = np.block([[had, had], [had, -had]])
+        rows_u = [u0] + [u0 + 0.5 * had[(k % (size - 1)) + 1, :len(free)] * (1 if k < size else -1)
+                         for k in range(starts - 1)]
+    else:
+        rows_u = []
+        for s in starts:
+            s = resolve_soil(s)
+            vals = dict({k: float(v) for k, v in s.as_dict().items()}, **dict(fixed))
+            if combined:
+                vals["kphi"] = vals["kc"] / float(unique_w[0]) + vals["kphi"]
+            rows_u.append(to_u(vals))
+        if not rows_u:
+            raise ValueError("starts is empty")
+    return base, spec, scales, np.stack(rows_u), combined, notes
