@@ -132,10 +132,15 @@ def bracket_update(br: Bracket, x, fx, tol, aux=None, active=None) -> Bracket:
     neg = fx < 0
     side = br.side
     # Illinois: halve the retained end's value when the same end moves twice.
-    a = jnp.where(neg, x, br.a)
-    b = jnp.where(neg, br.b, x)
-    fa = jnp.where(neg, fx, jnp.where(side == 1, 0.5 * br.fa, br.fa))
-    fb = jnp.where(neg, jnp.where(side == -1, 0.5 * br.fb, br.fb), fx)
+    # The four ends move in one select over a stacked array: XLA may recompute
+    # fx inside several fusions, rounded differently, and near the root
+    # separate selects could disagree on its sign (a moved, fa not).
+    keep_fa = jnp.where(side == 1, 0.5 * br.fa, br.fa)
+    keep_fb = jnp.where(side == -1, 0.5 * br.fb, br.fb)
+    x_b, fx_b = jnp.broadcast_to(x, fx.shape), fx
+    ends = jnp.where(neg[..., None], jnp.stack([x_b, fx_b, br.b, keep_fb], -1),
+                     jnp.stack([br.a, keep_fa, x_b, fx_b], -1))
+    a, fa, b, fb = (ends[..., i] for i in range(4))
     side_new = jnp.where(neg, -1, 1)
     # The first two passes only record f(lo), f(hi).
     first, second = k == 0, k == 1
@@ -157,7 +162,7 @@ def bracket_update(br: Bracket, x, fx, tol, aux=None, active=None) -> Bracket:
         yb = jax.tree_util.tree_map(lambda old, y: jnp.where(widen(take_b, y), y, old), br.yb, aux)
     # Not bracketed after both end points: stop (the caller reads `bracketed`).
     unbracketed = second & ~((fa <= 0) & (fb >= 0))
-    converged = (k >= 2) & ((jnp.abs(b - a) <= tol * (1.0 + jnp.abs(b))) | (fx == 0))
+    converged = (k >= 2) & ((jnp.abs(b - a) <= tol * (1.0 + jnp.abs(b))) | (fa == 0) | (fb == 0))
     frozen = br.done if active is None else br.done | ~active
 
     def keep(new, old):
