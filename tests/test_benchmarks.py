@@ -4,11 +4,14 @@ import json
 import os
 import subprocess
 import sys
+
+import pytest
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow  # about 25 s: an acceptance check, run by `-m slow` and CI
 def test_quick_run_writes_expected_json(tmp_path):
     out = tmp_path / "tmp.json"
     env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")

@@ -333,6 +333,7 @@ def test_chunked_normal_equations_equal_the_full_jacobian():
     assert np.linalg.norm(np.asarray(a32) - a_fd) <= 1e-5 * np.linalg.norm(a_fd)
 
 
+@pytest.mark.slow  # about 25 s: an acceptance check, run by `-m slow` and CI
 def test_chunked_fit_recovers_truth_and_matches_one_chunk():
     """Noiseless synthetic log, 5 free parameters: truth recovered, chunking changes nothing."""
     wheel = tj.Wheel(0.09, 0.11)
@@ -384,6 +385,7 @@ def test_rows_the_fitted_soil_cannot_carry_make_the_fit_unsuccessful():
     assert "sinkage solve failed on 1 rows" in res.message and "rows 3" in res.message
 
 
+@pytest.mark.slow  # about 25 s: an acceptance check, run by `-m slow` and CI
 def test_batch_sequential_and_vmapped_equal_single_fits():
     """lanes=1 (lax.map) and lanes=None (vmap) give what fit_soil gives per log."""
     wheel = tj.Wheel(0.09, 0.11)

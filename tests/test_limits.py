@@ -324,6 +324,7 @@ def test_each_solver_is_traced_once(monkeypatch):
                                                         NODES)) == 1
 
 
+@pytest.mark.slow  # about 25 s: an acceptance check, run by `-m slow` and CI
 def test_crossing_mobility_gradient_matches_finite_differences():
     """Crossing (heading 0.6 rad, Motor-A: mobility-limited), the slope's derivative
     through the joint implicit root (slip, body slip angle, slope) against central

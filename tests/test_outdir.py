@@ -213,3 +213,57 @@ def test_killed_terrajax_fit_leaves_old_or_new_set(tmp_path, cache_env):
     run(new_args)
     assert _snapshot(out) == new
     assert _siblings(out) == []
+
+
+def _report_stamp(out: Path) -> str:
+    """The run stamp of a report set, after checking every text file carries it."""
+    import json
+
+    stamp = json.loads((out / "results.json").read_text())["generated"]
+    for name in ("report.md", "report.html"):
+        assert stamp in (out / name).read_text(), f"{name} is from another run than results.json"
+    return stamp
+
+
+@pytest.mark.slow
+def test_killed_terrajax_report_leaves_old_or_new_set(tmp_path, cache_env):
+    """SIGKILL `terrajax report` at random moments: --out holds one complete set.
+
+    Every run writes a new stamp (`generated`, to the second) into
+    results.json, report.md and report.html, so a mix of two runs is caught
+    by the stamps disagreeing; a set missing a file by the names.
+    """
+    out = tmp_path / "report"
+    args = [sys.executable, "-m", "terrajax.cli", "report", "--out", str(out), "--quiet"]
+
+    def run(kill_after=None):
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(args, env=cache_env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        if kill_after is None:
+            _, err = proc.communicate(timeout=900)
+            assert proc.returncode == 0, err
+            return time.perf_counter() - t0
+        try:
+            proc.wait(timeout=kill_after)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=60)
+        return None
+
+    duration = run()
+    names = set(_snapshot(out))
+    assert {"report.html", "report.md", "results.json"} <= names
+    stamps = [_report_stamp(out)]
+    rng = random.Random(6)
+    for moment in [rng.uniform(0.2, 0.9) * duration for _ in range(2)] + [0.98 * duration]:
+        time.sleep(1.1)  # a new stamp second for the killed run
+        run(kill_after=moment)
+        assert set(_snapshot(out)) == names, f"killed at {moment:.1f} s: files missing"
+        stamp = _report_stamp(out)
+        assert stamp == stamps[-1] or stamp > stamps[-1], "an older set came back"
+        stamps.append(stamp)
+    time.sleep(1.1)
+    run()
+    assert _report_stamp(out) > stamps[-1]
+    assert _siblings(out) == []  # the killed runs' staging folders were cleaned up
