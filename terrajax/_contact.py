@@ -118,7 +118,7 @@ def _safe_log(x, floor):
     return positive, fast_log(jnp.where(positive, x, 1.0))
 
 
-def contact_integrals(
+def _contact_integrals(
     soil: Soil,
     wheel: Wheel,
     sinkage,
@@ -374,3 +374,8 @@ def contact_integrals(
         "theta_r": theta_r,
         "theta_m": theta_m,
     }
+
+
+#: Traced once per signature: the jaxpr (and JAX's cached transforms of it) is
+#: reused by every solve, gradient and caller that evaluates the quadrature.
+contact_integrals = jax.jit(_contact_integrals, static_argnames=("nodes", "normal_only"))

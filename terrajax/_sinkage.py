@@ -279,6 +279,11 @@ def _wheel_forces_block(args, nodes):
     )
 
 
+#: Traced once per block signature (its jaxpr and JAX's cached transforms of it
+#: are shared by every caller: solves, gradients, rover balances).
+_wheel_forces_block_jit = jax.jit(_wheel_forces_block, static_argnums=1)
+
+
 def unchecked_wheel_forces(
     soil,
     wheel,
@@ -295,7 +300,7 @@ def unchecked_wheel_forces(
     Batches larger than `chunk` states are mapped over blocks of that size.
     """
     return _blocked(
-        _wheel_forces_block, (soil, wheel, load, slip, slip_angle, gravity), (nodes,), chunk
+        _wheel_forces_block_jit, (soil, wheel, load, slip, slip_angle, gravity), (nodes,), chunk
     )
 
 

@@ -429,15 +429,17 @@ def test_tj_jit_compiles_at_top_level_and_stages_inside_traces():
 def test_gradient_with_integer_valued_inputs():
     """Python ints among the state inputs (load, slip, gravity) have no tangent space
     (float0): the implicit derivative must still differentiate the float ones. Checked
-    against a central difference of the same compiled function."""
+    against a central difference of the same function (both compiled: the ints stay
+    Python ints inside, closed over)."""
 
     def pull(c):
         soil = REGOLITH.replace(c=c)
         return tj.kernels.wheel_forces(soil, PAPER_WHEEL, 30, 0, 0.1, 10, tj.DEFAULT_NODES)
 
     step = 1e-2
-    fd = (pull(800.0 + step).drawbar_pull - pull(800.0 - step).drawbar_pull) / (2 * step)
-    grad = jax.grad(lambda c: pull(c).drawbar_pull)(800.0)
+    value = jax.jit(lambda c: pull(c).drawbar_pull)
+    fd = (value(800.0 + step) - value(800.0 - step)) / (2 * step)
+    grad = jax.jit(jax.grad(lambda c: pull(c).drawbar_pull))(800.0)
     np.testing.assert_allclose(grad, fd, rtol=1e-6)
 
 
