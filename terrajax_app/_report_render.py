@@ -295,15 +295,18 @@ def _html(markdown_text: str, folder: Path) -> str:
     """
     import markdown
 
-    def embed(match):
-        data = base64.b64encode((folder / match[2]).read_bytes()).decode()
-        return f"![{match[1]}](data:image/png;base64,{data})"
-
+    # Embedded after the conversion: Markdown's link parser scans a data URI
+    # character by character (about 1 s for the report's figures).
+    uris = {
+        name: "data:image/png;base64," + base64.b64encode((folder / name).read_bytes()).decode()
+        for name in dict.fromkeys(m[2] for m in _FIGURE.finditer(markdown_text))
+    }
     converter = markdown.Markdown(extensions=["tables"], output_format="html")
     # The page is generated from data: no raw HTML passes through.
     converter.preprocessors.deregister("html_block")
     converter.inlinePatterns.deregister("html")
-    body = converter.convert(_FIGURE.sub(embed, markdown_text))
+    body = converter.convert(markdown_text)
+    body = re.sub(r'src="([^"]+)"', lambda m: f'src="{uris.get(m[1], m[1])}"', body)
     style = (
         "body{font-family:sans-serif;max-width:1100px;margin:2em auto;line-height:1.4}"
         "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
