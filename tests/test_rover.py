@@ -254,6 +254,39 @@ def test_dense_newton_and_implicit_gradient():
     assert int(short.status) == int(tj.RESULTS.max_steps_reached)
 
 
+def test_dense_newton_stops_an_element_that_makes_no_progress():
+    """x^2 + y^2 = p has no root for p < 0: the residual cannot fall below |p|, so that
+    element stops unconverged after `stall_steps` passes without progress instead of
+    holding the batch to `max_steps`; the solvable element beside it converges to the
+    closed form as before. With `stall_steps=None` the same batch runs to `max_steps`."""
+
+    def run(stall):
+        def f(z):
+            p = jnp.array([3.0, -1.0])
+            return jnp.stack([z[..., 0] ** 2 + z[..., 1] ** 2 - p, z[..., 0] - 0.7 * z[..., 1]], -1)
+
+        return jax.jit(
+            lambda: solvers.dense_newton(
+                lambda z: (f(z), None),
+                jnp.ones((2, 2)),
+                lower=-10.0,
+                upper=10.0,
+                max_step=(1.0, 1.0),
+                max_steps=40,
+                stall_steps=stall,
+            )
+        )()
+
+    res = run(6)
+    assert res.converged.tolist() == [True, False]
+    y = math.sqrt(3.0 / (1 + 0.49))
+    np.testing.assert_allclose(res.x[0], [0.7 * y, y], rtol=1e-12)
+    assert int(res.status[1]) == int(tj.RESULTS.max_steps_reached)
+    # Stopped early: the passes that still cut its residual below 0.9 of its best, plus 6.
+    assert int(res.steps[1]) < 20
+    assert int(run(None).steps[1]) == 40
+
+
 def test_elementwise_implicit_root_masks_singular_elements():
     """sqrt(p) as the root of x^2 - p: derivative 1 / (2 sqrt p); at a masked element
     (dr/dx = 0 there) the derivative is 0, not NaN (double where)."""

@@ -45,6 +45,7 @@ def dense_newton(
     max_step,
     tol=None,
     max_steps: int = 30,
+    stall_steps: int | None = 6,
     active=None,
     probe=None,
     hold=None,
@@ -63,8 +64,11 @@ def dense_newton(
     it takes the Newton step, scaled so that no component moves more than
     `max_step`, clipped to [lower, upper] and passed through `project`. An
     element pushed against its upper bound three passes running stops (it
-    cannot converge). The returned iterate is always the last one evaluated,
-    with its residual and aux.
+    cannot converge), and so does one whose largest residual component has
+    not fallen below 0.9 of its best for `stall_steps` passes (no steady
+    state: the iteration wanders; without this rule such an element keeps
+    the whole batch iterating to `max_steps`). The returned iterate is
+    always the last one evaluated, with its residual and aux.
 
     Args:
         f: x -> (residual, aux), elementwise over the leading axes.
@@ -73,6 +77,8 @@ def dense_newton(
         max_step: (n,) largest move per component per pass.
         tol: Absolute residual tolerance; default `balance_tolerance`.
         max_steps: Pass budget.
+        stall_steps: Passes without progress after which an element stops
+            unconverged (None: never).
         active: (...) bool; inactive elements do not iterate (default all).
         probe: Optional (..., n) point evaluated in a first pass; its residual
             is handed to `hold`.
@@ -110,7 +116,7 @@ def dense_newton(
         return r, jnp.moveaxis(cols, 0, -1), aux  # jac[..., i, j] = d r_i / d x_j
 
     def step(carry):
-        x, k, done, stuck, _, _, _, r_probe, _ = carry
+        x, k, done, stuck, _, _, _, r_probe, _, best, since = carry
         is_probe = use_probe & (k == 0)
         x_eval = jnp.where(is_probe, probe, x)
         r, jac, aux = evaluate(x_eval)
@@ -132,7 +138,12 @@ def dense_newton(
         pushed = jnp.any((x >= upper) & (dx > 0), -1)
         stuck_new = jnp.where(pushed, stuck + 1, 0)
         live = ~done & ~is_probe
-        done_new = jnp.where(is_probe, done, done | converged | (stuck_new >= 3))
+        size = jnp.max(jnp.where(held, 0.0, jnp.abs(r)), -1)
+        progress = size < 0.9 * best  # False for a NaN residual
+        best = jnp.where(live & progress, size, best)
+        since = jnp.where(live, jnp.where(progress, 0, since + 1), since)
+        stalled = since >= (max_steps + 1 if stall_steps is None else stall_steps)
+        done_new = jnp.where(is_probe, done, done | converged | (stuck_new >= 3) | stalled)
         x_next = jnp.where((live & ~converged)[..., None], x_new, x)
 
         # Record the evaluated iterate, its residual and aux (not the probe's).
@@ -152,6 +163,8 @@ def dense_newton(
             aux_rec,
             r_probe,
             carry[8] + live,
+            best,
+            since,
         )
 
     def cond(carry):
@@ -178,8 +191,10 @@ def dense_newton(
         aux0,
         nan,
         jnp.zeros(shape, jnp.int32),
+        jnp.full(shape, jnp.inf, dtype),
+        jnp.zeros(shape, jnp.int32),
     )
-    _, _, _, _, x, r, aux, r_probe, steps = jax.lax.while_loop(cond, step, init)
+    _, _, _, _, x, r, aux, r_probe, steps, _, _ = jax.lax.while_loop(cond, step, init)
     held = held_at(x, r, r_probe)
     converged = active & jnp.all((jnp.abs(r) < 10 * tol) | held, -1)
     status = jnp.where(converged, RESULTS.successful, RESULTS.max_steps_reached)
