@@ -20,19 +20,11 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ._contact import contact_integrals
+from ._solvers import zero_tangent
 
 __all__ = ["forces_at_root"]
-
-
-def _zero_tangent(x):
-    """A zero tangent for `x` (float0 for integer and boolean inputs, as JAX expects)."""
-    x = jnp.asarray(x)
-    if jnp.issubdtype(x.dtype, jnp.inexact):
-        return jnp.zeros_like(x)
-    return np.zeros(x.shape, dtype=jax.dtypes.float0)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
@@ -76,7 +68,7 @@ def _forces_at_root_jvp(nodes, primals, tangents):
 
     params = (soil, wheel, slip, slip_angle, gravity)
     out, linear = jax.linearize(at, params, sinkage)
-    zeros = jax.tree_util.tree_map(_zero_tangent, params)
+    zeros = jax.tree_util.tree_map(zero_tangent, params)
     by_params = linear((d_soil, d_wheel, d_slip, d_angle, d_gravity), jnp.zeros_like(sinkage))
     by_sinkage = linear(zeros, jnp.ones_like(sinkage))
     d_sinkage = (d_load - by_params["normal_force"]) / by_sinkage["normal_force"]

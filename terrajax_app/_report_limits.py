@@ -240,6 +240,8 @@ def _slope_of(soil, rover):
     return tj.max_slope(soil, rover, 0.0).slope
 
 
-# Gradient with respect to every soil field at once (reverse mode costs the
-# same for 1 or 13 of them), compiled once for all rover configurations.
-_slope_grad = tj.jit(jax.grad(_slope_of))
+# Derivative with respect to every soil field at once, compiled once for all
+# rover configurations. Forward mode: the same run time as reverse mode for
+# these ~15 fields, and it compiles in 16 s against 20 s (measured; no
+# transposed program).
+_slope_grad = tj.jit(jax.jacfwd(_slope_of))

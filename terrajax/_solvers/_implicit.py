@@ -6,9 +6,18 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
-__all__ = ["implicit_root"]
+__all__ = ["implicit_root", "zero_tangent"]
+
+
+def zero_tangent(x):
+    """A zero tangent for `x` (float0 for integer and boolean inputs, as JAX expects)."""
+    x = jnp.asarray(x)
+    if jnp.issubdtype(x.dtype, jnp.inexact):
+        return jnp.zeros_like(x)
+    return np.zeros(x.shape, dtype=jax.dtypes.float0)
 
 
 def implicit_root(residual, root, params, consts=(), *, held=None, elementwise=False):
@@ -51,24 +60,24 @@ def _implicit(residual, elementwise, root, params, consts):
 
 @_implicit.defjvp
 def _implicit_jvp(residual, elementwise, primals, tangents):
+    # One linearisation of the residual at (root, params), applied to the
+    # parameter tangent and to the unit root tangents: the residual (with
+    # every solve and kernel inside it) is evaluated once, not once for
+    # dr/dp and again for dr/dx (measured: max_slope's gradient compiles in
+    # less time, benchmarks/bench_limits.py).
     root, params, (consts, held) = primals
     dparams = tangents[1]
-
-    def r_of_p(p):
-        return residual(root, p, consts)
-
-    def r_of_x(x):
-        return residual(x, params, consts)
-
-    rhs = jax.jvp(r_of_p, (params,), (dparams,))[1]
+    _, linear = jax.linearize(lambda x, p: residual(x, p, consts), root, params)
+    zeros = jax.tree_util.tree_map(zero_tangent, params)
+    rhs = linear(jnp.zeros_like(root), dparams)
     if elementwise:
-        d = jax.jvp(r_of_x, (root,), (jnp.ones_like(root),))[1]
+        d = linear(jnp.ones_like(root), zeros)
         ok = d != 0
         return root, jnp.where(ok, -rhs / jnp.where(ok, d, 1.0), 0.0)
     n = root.shape[-1]
     eye = jnp.eye(n, dtype=root.dtype)
     units = jnp.broadcast_to(eye.reshape((n,) + (1,) * (root.ndim - 1) + (n,)), (n,) + root.shape)
-    cols = jax.vmap(lambda t: jax.jvp(r_of_x, (root,), (t,))[1])(units)
+    cols = jax.vmap(lambda t: linear(t, zeros))(units)
     jac = jnp.moveaxis(cols, 0, -1)  # jac[..., i, j] = d r_i / d x_j
     # Held components: identity rows and columns, zero right-hand side.
     mask = held[..., :, None] | held[..., None, :]
