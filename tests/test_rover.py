@@ -281,10 +281,12 @@ def test_dense_newton_stops_an_element_that_makes_no_progress():
     assert res.converged.tolist() == [True, False]
     y = math.sqrt(3.0 / (1 + 0.49))
     np.testing.assert_allclose(res.x[0], [0.7 * y, y], rtol=1e-12)
-    assert int(res.status[1]) == int(tj.RESULTS.max_steps_reached)
+    assert int(res.status[1]) == int(tj.RESULTS.no_steady_state)
     # Stopped early: the passes that still cut its residual below 0.9 of its best, plus 6.
     assert int(res.steps[1]) < 20
-    assert int(run(None).steps[1]) == 40
+    budget = run(None)
+    assert int(budget.steps[1]) == 40
+    assert int(budget.status[1]) == int(tj.RESULTS.max_steps_reached)
 
 
 def test_elementwise_implicit_root_masks_singular_elements():

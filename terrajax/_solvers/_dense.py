@@ -22,7 +22,9 @@ class NewtonResult(NamedTuple):
         residual: f(x), (..., n).
         converged: True where every component of f(x) is within 10 tol, or held.
         held: (..., n) components held at x (their equation counted as met).
-        status: `RESULTS.successful` where converged, else `max_steps_reached`.
+        status: `RESULTS.successful` where converged; `no_steady_state` where
+            the element stopped without progress (`stall_steps`); else
+            `max_steps_reached`.
         steps: Loop passes.
         aux: The auxiliary output of f at x (or None).
     """
@@ -194,10 +196,15 @@ def dense_newton(
         jnp.full(shape, jnp.inf, dtype),
         jnp.zeros(shape, jnp.int32),
     )
-    _, _, _, _, x, r, aux, r_probe, steps, _, _ = jax.lax.while_loop(cond, step, init)
+    _, _, _, _, x, r, aux, r_probe, steps, _, since = jax.lax.while_loop(cond, step, init)
     held = held_at(x, r, r_probe)
     converged = active & jnp.all((jnp.abs(r) < 10 * tol) | held, -1)
-    status = jnp.where(converged, RESULTS.successful, RESULTS.max_steps_reached)
+    stalled = since >= (max_steps + 1 if stall_steps is None else stall_steps)
+    status = jnp.where(
+        converged,
+        RESULTS.successful,
+        jnp.where(stalled, RESULTS.no_steady_state, RESULTS.max_steps_reached),
+    )
     return NewtonResult(
         x, r, converged, held & converged[..., None], status.astype(jnp.int32), steps, aux
     )
