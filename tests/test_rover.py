@@ -239,6 +239,10 @@ def test_dense_newton_and_implicit_gradient():
     np.testing.assert_allclose(jac[0], [q * dy_dp, y_true + q * dy_dq], rtol=1e-10)
     g = jax.jit(jax.grad(lambda a: solve(a[0], a[1])[0][1]))(jnp.array([p, q]))
     np.testing.assert_allclose(g, [dy_dp, dy_dq], rtol=1e-10)
+    # Second derivative: the rule is differentiated again, with the root moving.
+    d2y_dp2 = -0.25 * p**-1.5 / math.sqrt(1 + q * q)
+    h = jax.jit(jax.grad(jax.grad(lambda a: solve(a, q)[0][1])))(p)
+    np.testing.assert_allclose(h, d2y_dp2, rtol=1e-10)
     # A budget of two passes does not converge, and says so.
     fixed = (p, q)
     short = jax.jit(
@@ -304,3 +308,6 @@ def test_elementwise_implicit_root_masks_singular_elements():
     d = jax.vmap(jax.grad(lambda v: root(v)))(p)
     np.testing.assert_allclose(d[:2], [0.25, 1.0], rtol=1e-12)
     assert float(d[2]) == 0.0
+    # d^2 sqrt(p)/dp^2 = -p^-1.5 / 4: the second derivative sees the root move.
+    d2 = jax.vmap(jax.grad(jax.grad(lambda v: root(v))))(p[:2])
+    np.testing.assert_allclose(d2, -0.25 * p[:2] ** -1.5, rtol=1e-12)

@@ -67,6 +67,10 @@ def _implicit_jvp(residual, elementwise, primals, tangents):
     # less time, benchmarks/bench_limits.py).
     root, params, (consts, held) = primals
     dparams = tangents[1]
+    # The root again through this rule: differentiating the rule (second and
+    # higher derivatives) then sees the root move with the parameters. The
+    # primal input `root` carries no derivative (it is stop_gradient-ed).
+    root = _implicit(residual, elementwise, root, params, (consts, held))
     _, linear = jax.linearize(lambda x, p: residual(x, p, consts), root, params)
     zeros = jax.tree_util.tree_map(zero_tangent, params)
     rhs = linear(jnp.zeros_like(root), dparams)
