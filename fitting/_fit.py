@@ -60,7 +60,7 @@ from ._rows import (
     row_labels,
 )
 from ._start import resolve_soil, setup
-from ._transforms import DEFAULT_FREE, LOG_FLOOR, Spec, default_free
+from ._transforms import DEFAULT_FREE, LOG_FLOOR, Spec, default_free, default_starts
 
 __all__ = [
     "fit_soil",
@@ -71,6 +71,7 @@ __all__ = [
     "DEFAULT_FREE",
     "FitOptions",
     "default_free",
+    "default_starts",
 ]
 
 

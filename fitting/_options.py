@@ -23,8 +23,10 @@ class FitOptions:
 
     Attributes:
         starts: Number of starts (the initial soil plus spread copies of it,
-            half a unit apart in transformed space), or explicit start soils
-            (`terrajax.Soil`, preset names or TOML paths).
+            half a unit apart in transformed space), explicit start soils
+            (`terrajax.Soil`, preset names or TOML paths), or ``None`` (the
+            default): `fitting.default_starts` of the free set, 4, or 16 when a
+            skid field is free (its cost surface is rugged, docs/fitting.md).
         screen: Screening optimiser per start: ``"lm"`` (Levenberg-Marquardt,
             starts screened one after another in the same compiled loop) or
             ``"lbfgs"`` (optax L-BFGS, vmapped over starts).
@@ -65,7 +67,7 @@ class FitOptions:
             only).
     """
 
-    starts: int | Sequence[Any] = 4
+    starts: int | Sequence[Any] | None = None
     screen: str = "lm"
     screen_iter: int = 6
     polish: int | None = None

@@ -15,7 +15,7 @@ import numpy as np
 import terrajax as tj
 
 from ._result import IdentifiabilityWarning
-from ._transforms import BOUNDS, SOIL_FIELDS, Spec, inverse, kind_of
+from ._transforms import BOUNDS, SOIL_FIELDS, Spec, default_starts, inverse, kind_of
 
 __all__ = ["resolve_soil", "setup"]
 
@@ -39,7 +39,8 @@ def setup(initial, free, fixed, widths, starts, bounds=None):
         free: Soil fields to fit.
         fixed: Field -> value (SI) held fixed.
         widths: Wheel width (m) of every row.
-        starts: Number of starts, or start soils.
+        starts: Number of starts, start soils, or None (`default_starts` of the
+            free set).
         bounds: Field -> (lo, hi), SI: the fields fitted inside a box
             (default `fitting._transforms.BOUNDS`).
 
@@ -103,6 +104,8 @@ def setup(initial, free, fixed, widths, starts, bounds=None):
         )
 
     u0 = to_u(base_vals)
+    if starts is None:
+        starts = default_starts(free)
     if isinstance(starts, int):
         if starts < 1:
             raise ValueError(f"starts must be >= 1, got {starts}")

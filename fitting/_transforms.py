@@ -31,6 +31,9 @@ __all__ = [
     "BRAKING_SLIP",
     "BRAKING_FREE",
     "BOUNDS",
+    "DEFAULT_STARTS",
+    "BRAKING_STARTS",
+    "default_starts",
 ]
 
 SOIL_FIELDS: tuple[str, ...] = tuple(tj.Soil.units())
@@ -46,6 +49,23 @@ BRAKING_SLIP = -0.01
 #: "Extensions on real data"). The Wong-Reece reversal `skid_transition` is freed
 #: only by name: on the CMU data it goes to its bound 0.
 BRAKING_FREE: tuple[str, ...] = ("n1_skid", "front_bulldozing")
+
+
+#: Starts of a fit when `FitOptions.starts` is None: the initial soil and three
+#: spread copies of it.
+DEFAULT_STARTS = 4
+#: The same with a skid field free: the initial soil and one copy per row of the
+#: 16-row sign design of a 9-10 parameter free set. The skid-sinkage x heap-height
+#: cost surface is rugged: on the CMU smooth log (all slips, rows equal) the four
+#: default starts end at final costs 22.6-97.8 (8.7 % RMS), and 2 of 16 starts reach
+#: the 18.7 minimum (7.6 %; docs/fitting.md, "Extensions on real data").
+BRAKING_STARTS = 16
+
+
+def default_starts(free) -> int:
+    """Number of starts of a fit of the fields `free` when none are given:
+    `BRAKING_STARTS` when a skid field (`BRAKING_FREE`) is free, else `DEFAULT_STARTS`."""
+    return BRAKING_STARTS if set(BRAKING_FREE) & set(free) else DEFAULT_STARTS
 
 
 def default_free(slips, grouser_heights) -> tuple[str, ...]:
@@ -177,7 +197,7 @@ def unpack(spec: Spec, u, scales, base: tj.Soil) -> tj.Soil:
     a0 = vals.get("a0", base.a0)
     for i, (name, kind) in enumerate(zip(spec.free, spec.kinds)):
         if kind == "a1":
-            vals[name] = _forward(kind, u[i], scales[i], a0)
+            vals[name] = _forward(kind, u[i], scales[i], a0, None)
     return base.replace(**vals)
 
 

@@ -247,9 +247,19 @@ def main(argv=None) -> int:
         rows.append(
             run_case(
                 "smooth wheel, all slips, skid-sinkage + front bulldozing, rows equal, "
-                "previous scheme (polish=1, max_iter=100, front_bulldozing unbounded)",
+                "4 starts (the default before session 6)",
                 smooth,
                 rel_floor=EQUAL_ROWS,
+                starts=4,
+            )
+        )
+        rows.append(
+            run_case(
+                "smooth wheel, all slips, skid-sinkage + front bulldozing, rows equal, "
+                "previous scheme (4 starts, polish=1, max_iter=100, front_bulldozing unbounded)",
+                smooth,
+                rel_floor=EQUAL_ROWS,
+                starts=4,
                 polish=1,
                 max_iter=100,
                 bounds={},

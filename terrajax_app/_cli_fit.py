@@ -67,7 +67,12 @@ def register(subparsers, parents=()) -> None:
     p.add_argument(
         "--max-angle-deg", type=float, default=None, help="largest |slip angle| kept, deg"
     )
-    p.add_argument("--starts", type=int, default=4, help="number of starting soils")
+    p.add_argument(
+        "--starts",
+        type=int,
+        default=None,
+        help="number of starting soils (default: 4, or 16 when a skid field is free)",
+    )
     p.add_argument(
         "--max-iter",
         type=int,
@@ -171,6 +176,7 @@ def cmd_fit(args) -> int:
                 [lg.meta.grouser_height for lg in logs],
             )
         fitted_names = [f for f in free if f not in fixed]
+        starts = fitting.default_starts(fitted_names) if args.starts is None else args.starts
         n_rows = sum(int(lg.n_rows) for lg in logs)
         if n_rows < len(fitted_names):
             raise CliError(
@@ -184,7 +190,7 @@ def cmd_fit(args) -> int:
         # written to the persistent compilation cache, and the fit is most of
         # the compile time. The live indicator shows the elapsed time instead.
         with (
-            steps.step(f"fitting {', '.join(fitted_names)} from {args.starts} starts") as tick,
+            steps.step(f"fitting {', '.join(fitted_names)} from {starts} starts") as tick,
             warnings.catch_warnings(record=True) as caught,
         ):
             warnings.simplefilter("always", fitting.IdentifiabilityWarning)
@@ -193,7 +199,7 @@ def cmd_fit(args) -> int:
                 initial=initial,
                 free=free,
                 fixed=fixed,
-                starts=args.starts,
+                starts=starts,
                 max_iter=args.max_iter,
             )
             tick.done(f"{result.message}; chi2/dof = {float(result.reduced_chi2):.4g}")

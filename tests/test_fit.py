@@ -575,6 +575,30 @@ def test_default_free_adds_skid_and_grouser_fields():
     assert fitting.default_free([0.5], [0.005]) == fitting.DEFAULT_FREE + ("lam_s",)
 
 
+def test_every_transform_kind_round_trips():
+    """Each kind of parameter transform (log, lin, phi, unit, box, and a1 relative to
+    a0) maps a start to transformed space and back unchanged. Freeing a1 raised a
+    TypeError here before (its forward map was called without the box argument).
+    Private on purpose: the transforms are fitting's internal parameterisation."""
+    from fitting import _transforms
+
+    soil = TRUE.replace(kc=-50.0, front_bulldozing=2.0, a0=0.45, a1=-0.2)
+    vals = soil.as_dict()
+    free = ("c", "kc", "phi", "a0", "a1", "lam", "front_bulldozing")
+    kinds = tuple(_transforms.kind_of(f, vals[f]) for f in free)
+    assert set(kinds) == {"log", "lin", "phi", "unit", "a1", "box"}
+    boxes = tuple(_transforms.BOUNDS.get(f) if k == "box" else None for f, k in zip(free, kinds))
+    spec = _transforms.Spec(free, kinds, boxes)
+    scales = [max(abs(vals[f]), 1e3) if k == "lin" else 1.0 for f, k in zip(free, kinds)]
+    u = [
+        _transforms.inverse(k, vals[f], s, vals["a0"], f, b)
+        for f, k, s, b in zip(free, kinds, scales, boxes)
+    ]
+    back = _transforms.unpack(spec, np.asarray(u), np.asarray(scales), TRUE).as_dict()
+    for f in free:
+        assert float(back[f]) == pytest.approx(vals[f], rel=1e-12, abs=1e-15), f
+
+
 def test_boxed_fields_stay_inside_their_physical_box():
     """front_bulldozing is fitted inside (0, 5) by default (a logistic map), any field
     can be boxed by FitOptions.bounds, bounds={} restores the unbounded log map, and a
