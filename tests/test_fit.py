@@ -573,6 +573,10 @@ def test_default_free_adds_skid_and_grouser_fields():
         "front_bulldozing",
     )
     assert fitting.default_free([0.5], [0.005]) == fitting.DEFAULT_FREE + ("lam_s",)
+    # a skid field free: 16 starts (docs/fitting.md, "Extensions on real data")
+    assert fitting.default_starts(fitting.DEFAULT_FREE + ("lam_s",)) == 4
+    assert fitting.default_starts(fitting.default_free([-0.5, 0.5], [0.0])) == 16
+    assert fitting.default_starts(("c", "front_bulldozing")) == 16
 
 
 def test_every_transform_kind_round_trips():
@@ -702,10 +706,10 @@ def test_real_data_extension_figures():
     """The CMU figures of docs/fitting.md ("Extensions on real data"), by the
     script that computes them; each extended model nests the paper model (its
     default), so its optimum from the paper's start is never worse. The smooth
-    wheel with braking: the default fit (rows weighted equally) beats the previous
-    multi-start scheme (best screened start only, 100 iterations, unboxed) but misses
-    the issue's 8 % (8.7 %); from the braking start the fit reaches it (7.6 %) with
-    front_bulldozing inside its box."""
+    wheel with braking: the default fit (rows weighted equally, 16 starts) meets the
+    issue's 8 % (7.6 %) with front_bulldozing inside its box, and beats both 4 starts
+    (8.7 %) and the previous multi-start scheme (best screened start only, 100
+    iterations, unboxed); from the braking start the fit ends in the same minimum."""
     import importlib.util
     from pathlib import Path
 
@@ -724,8 +728,15 @@ def test_real_data_extension_figures():
     smooth = val._log("smooth", -1.0)
     paper = val.run_case("paper", smooth, free=fitting.DEFAULT_FREE)["rms"]
     skid = val.run_case("skid", smooth, rel_floor=val.EQUAL_ROWS)
+    four = val.run_case("skid, 4 starts", smooth, rel_floor=val.EQUAL_ROWS, starts=4)["rms"]
     before = val.run_case(
-        "skid, previous scheme", smooth, rel_floor=val.EQUAL_ROWS, polish=1, max_iter=100, bounds={}
+        "skid, previous scheme",
+        smooth,
+        rel_floor=val.EQUAL_ROWS,
+        starts=4,
+        polish=1,
+        max_iter=100,
+        bounds={},
     )["rms"]
     assert as_smooth["all"] == pytest.approx(5.8, abs=0.1)
     assert grouser["all"] <= as_smooth["all"]
@@ -733,7 +744,10 @@ def test_real_data_extension_figures():
     assert paper["all"] == pytest.approx(64.4, abs=0.2)
     assert skid["rms"]["failed"] == 0 and skid["converged"]
     assert skid["rms"]["all"] == pytest.approx(SKID_RMS, abs=0.3)
-    assert skid["rms"]["all"] < before["all"]
+    assert skid["rms"]["all"] <= 8.0
+    assert 0.0 < skid["soil"]["front_bulldozing"] <= 5.0
+    assert four["all"] == pytest.approx(SKID_4_STARTS_RMS, abs=0.3)
+    assert skid["rms"]["all"] < four["all"] <= before["all"]
     braking = val.run_case(
         "skid from BRAKING_START", smooth, initial=val.BRAKING_START, rel_floor=val.EQUAL_ROWS
     )
@@ -743,4 +757,4 @@ def test_real_data_extension_figures():
 
 
 #: docs/fitting.md, "Extensions on real data" (scripts/validate_extensions.py).
-GROUSER_RMS, SKID_RMS, SKID_BRAKING_START_RMS = 4.1, 8.7, 7.6
+GROUSER_RMS, SKID_RMS, SKID_4_STARTS_RMS, SKID_BRAKING_START_RMS = 4.1, 7.6, 8.7, 7.6
