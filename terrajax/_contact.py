@@ -311,6 +311,8 @@ def _contact_integrals(
         # measured 18 % faster for F_z although front nodes then evaluate their
         # sine twice. The four force sums share their integrands, and there
         # the concatenated layout measured faster (4.9 against 7.5 us/state).
+        # Two sums, rear and front, without the duplicate sine: `wheel_forces`
+        # 4 % faster, but its compile 9 % longer (measured, session 6).
         def panels(rear_part, front_part):
             lead = jnp.broadcast_shapes(jnp.shape(rear_part)[:-2], jnp.shape(front_part)[:-2])
             parts = (rear_part, front_part)

@@ -3,7 +3,8 @@
 Every per-node transcendental of the contact kernel comes from
 `terrajax._fastmath`; the kernel's end-to-end accuracy tests cover them only
 through the forces. Here each function is held to its own stated accuracy
-on its whole stated range, with NumPy's float64 functions as the reference
+on its whole stated range (float64: truncated at the accuracy the model
+uses, not at the last digit), with NumPy's float64 functions as the reference
 (accurate to an ulp); the versine against 2 sin^2(d/2), which keeps its
 relative accuracy where 1 - cos d cancels.
 """
@@ -19,21 +20,36 @@ EPS64 = np.finfo(np.float64).eps
 EPS32 = np.finfo(np.float32).eps
 
 
+#: float64 (stated in terrajax/_fastmath.py): a few ulp on |x| <= 0.9; the
+#: Taylor truncation x^17/17! beyond, 3.6e-14 at 1.16 and 6.1e-12 at pi/2.
+SIN_COS_BOUNDS_64 = ((0.9, 4 * EPS64), (1.16, 4e-14), (np.pi / 2, 6.2e-12))
+
+
 @pytest.mark.parametrize("dtype, eps", [(jnp.float64, EPS64), (jnp.float32, EPS32)])
 def test_sin_cos_on_the_bounded_range(dtype, eps):
     x = np.linspace(-np.pi / 2, np.pi / 2, 20001)
     s, c = jax.jit(sin_cos_bounded)(jnp.asarray(x, dtype))
     xr = np.asarray(jnp.asarray(x, dtype), np.float64)  # the rounded argument
-    assert np.max(np.abs(np.asarray(s, np.float64) - np.sin(xr))) <= 4 * eps
-    assert np.max(np.abs(np.asarray(c, np.float64) - np.cos(xr))) <= 4 * eps
+    err = np.maximum(
+        np.abs(np.asarray(s, np.float64) - np.sin(xr)),
+        np.abs(np.asarray(c, np.float64) - np.cos(xr)),
+    )
+    bounds = SIN_COS_BOUNDS_64 if dtype == jnp.float64 else ((np.pi / 2, 4 * eps),)
+    for edge, bound in bounds:
+        assert err[np.abs(xr) <= edge].max() <= bound, (edge, err[np.abs(xr) <= edge].max())
 
 
 def test_sin_versine_keeps_relative_accuracy_near_zero():
     d = np.concatenate([np.linspace(-np.pi, np.pi, 20001), np.geomspace(1e-12, 1e-2, 200)])
     sin_d, vers = jax.jit(sin_versine)(jnp.asarray(d))
-    np.testing.assert_allclose(sin_d, np.sin(d), rtol=0, atol=8 * EPS64)
     exact = 2.0 * np.sin(0.5 * d) ** 2
-    np.testing.assert_allclose(vers, exact, rtol=16 * EPS64, atol=1e-300)
+    # To rounding where the half angle is within 0.9 (and so wherever the versine
+    # is small); the half angle's truncation (x 4) on the rest of [-pi, pi].
+    near = np.abs(d) <= 1.8
+    np.testing.assert_allclose(sin_d[near], np.sin(d[near]), rtol=0, atol=8 * EPS64)
+    np.testing.assert_allclose(vers[near], exact[near], rtol=16 * EPS64, atol=1e-300)
+    np.testing.assert_allclose(sin_d, np.sin(d), rtol=0, atol=4 * 6.2e-12)
+    np.testing.assert_allclose(vers, exact, rtol=0, atol=4 * 6.2e-12)
 
 
 @pytest.mark.parametrize("dtype, eps", [(jnp.float64, EPS64), (jnp.float32, EPS32)])
@@ -49,12 +65,16 @@ def test_fast_log_over_the_normal_range(dtype, eps):
     ours = np.asarray(jax.jit(fast_log)(jnp.asarray(x)), np.float64)
     exact = np.log(x.astype(np.float64))
     # Absolute error relative to max(|log x|, 1): near x = 1 the log is small.
+    # float64 keeps 8 series terms: truncation 1.1e-14 at the mantissa's ends.
     err = np.abs(ours - exact) / np.maximum(np.abs(exact), 1.0)
-    assert err.max() <= 4 * eps, (err.max(), x[err.argmax()])
+    bound = 1.2e-14 if dtype == jnp.float64 else 4 * eps
+    assert err.max() <= bound, (err.max(), x[err.argmax()])
 
 
 def test_derivatives_are_the_exact_ones():
-    x = jnp.linspace(-1.5, 1.5, 31)
+    # The derivatives are the function values themselves (cos, -sin), so they
+    # carry the values' stated accuracy: x within 0.9 here, to rounding.
+    x = jnp.linspace(-0.9, 0.9, 31)
     ds = jax.vmap(jax.grad(lambda t: sin_cos_bounded(t)[0]))(x)
     dc = jax.vmap(jax.grad(lambda t: sin_cos_bounded(t)[1]))(x)
     np.testing.assert_allclose(ds, np.cos(x), rtol=0, atol=4 * EPS64)
