@@ -321,11 +321,14 @@ def test_lm_solver_never_converges_on_a_non_finite_cost():
 
 
 def test_cmu_grouser_default_fit_is_finite():
-    """Issue 14 #8 reproduction: the shipped grouser log with default arguments."""
+    """Issue 14 #8 reproduction: the shipped grouser log with default arguments (4 starts)."""
     with pytest.warns(fitting.DomainWarning, match="27 of 189 rows left out"):
         log = fitting.load_log(fitting.builtin_log("cmu_k10mini/grouser"))
+    # The default free set (skid fields and lam_s: this log brakes and has
+    # grousers), from 4 starts rather than its default 16 (test time; the 16-start
+    # default is exercised by the slow real-data figures).
     with pytest.warns(fitting.IdentifiabilityWarning):
-        res = fitting.fit_soil(log)
+        res = fitting.fit_soil(log, starts=4)
     print(res.summary())
     assert np.isfinite(res.cost) and np.isfinite(res.reduced_chi2)
     assert np.isfinite(res.start_costs).all()
