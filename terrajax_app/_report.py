@@ -229,8 +229,11 @@ def compute_report(
         ) as tick:
             climbing, crossing = [], []
             for name, g in (("earth", tj.EARTH), ("moon", tj.MOON)):
-                climbing += climbing_limits(fitted, name, g, tick)
+                rows, gradients = climbing_limits(fitted, name, g, tick)
+                climbing += rows
                 crossing += crossing_limits(fitted, name, g, tick)
+                if name == "earth":
+                    earth_gradients = gradients
         with steps.step(
             "figure curves (Figs. 6/7, 8, 11 analogues)", total=2 + len(STEERING)
         ) as tick:
@@ -246,7 +249,7 @@ def compute_report(
             "sensitivities and propagated uncertainty",
             total=len(PAPER_TABLE2) if fit is not None else None,
         ) as tick:
-            sensitivity = sensitivities(fit, fitted, tick) if fit is not None else []
+            sensitivity = sensitivities(fit, earth_gradients, tick) if fit is not None else []
 
     results = _assemble(fit, fitted, log_list, climbing, crossing, sensitivity, tmap)
     results["sweep"] = sweep

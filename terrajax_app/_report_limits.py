@@ -55,14 +55,20 @@ def finite_or_none(x) -> float | None:
 
 
 def climbing_limits(soil, gravity_name, gravity, tick):
-    """Max slope climbing straight up, each motor x configuration, paper Table 2 beside (Earth)."""
+    """Max slope climbing straight up, each motor x configuration, paper Table 2 beside (Earth).
+
+    Returns:
+        (rows, gradients): the table rows, and per (motor, config) the
+        derivative of the limit (rad) with respect to every soil field, as a
+        `Soil` of partial derivatives (see `sensitivities`).
+    """
     import terrajax as tj
 
-    rows = []
+    rows, gradients = [], {}
     for motor in "AB":
         for config in "AB":
             rover = tj.rovers.ishigami2006(motor, config, gravity=gravity)
-            res = tj.max_slope(soil, rover, 0.0)
+            gradients[motor, config], res = _climbing_limit_and_gradient(soil, rover)
             paper = PAPER_TABLE2[(motor, config)] if gravity_name == "earth" else (None, None)
             rows.append(
                 dict(
@@ -84,7 +90,7 @@ def climbing_limits(soil, gravity_name, gravity, tick):
                 )
             )
             tick.advance()
-    return rows
+    return rows, gradients
 
 
 def crossing_limits(soil, gravity_name, gravity, tick):
@@ -114,21 +120,23 @@ def crossing_limits(soil, gravity_name, gravity, tick):
     return rows
 
 
-def sensitivities(fit, soil, tick):
-    """d(climbing limit)/d(fitted parameter) and the propagated standard error."""
-    import terrajax as tj
+def sensitivities(fit, gradients, tick):
+    """d(climbing limit)/d(fitted parameter) and the propagated standard error.
 
+    Args:
+        fit: The `FitResult` (its free parameters and covariance).
+        gradients: `climbing_limits`' gradients on Earth, per (motor, config).
+        tick: Progress.
+    """
     names = list(fit.names) if fit is not None else []
     fields = [("kphi" if n == "kphi_eff" else n) for n in names]
     rows = []
     for motor in "AB":
         for config in "AB":
-            rover = tj.rovers.ishigami2006(motor, config)
-
             if not fields:
                 rows.append(dict(motor=motor, config=config, gradient={}, stderr_deg=None))
                 continue
-            full = _slope_grad(soil, rover)
+            full = gradients[motor, config]
             grad = np.array([float(getattr(full, f)) for f in fields])
             cov = np.asarray(fit.covariance)
             finite = np.isfinite(np.diag(cov))
@@ -234,14 +242,15 @@ def figure_curves(soil, climbing, crossing, tick):
     return dict(torque=torque, traction=dict(climbing=climb, crossing=cross), drift=drift)
 
 
-def _slope_of(soil, rover):
-    import terrajax as tj
+def _climbing_limit(soil, rover):
+    res = tj.max_slope(soil, rover, 0.0)
+    return res.slope, res
 
-    return tj.max_slope(soil, rover, 0.0).slope
 
-
-# Derivative with respect to every soil field at once, compiled once for all
-# rover configurations. Forward mode: the same run time as reverse mode for
-# these ~15 fields, and it compiles in 16 s against 20 s (measured; no
-# transposed program).
-_slope_grad = tj.jit(jax.jacfwd(_slope_of))
+# The climbing limit and its derivative with respect to every soil field, in
+# one function compiled once for all rover configurations and both gravities:
+# the limits and the sensitivities share it, where a plain `max_slope` would
+# compile a second program (6.7 s of the report's 96). Forward mode: the same
+# run time as reverse mode for these ~15 fields, and it compiles in 16 s
+# against 20 s (measured; no transposed program).
+_climbing_limit_and_gradient = tj.jit(jax.jacfwd(_climbing_limit, has_aux=True))
