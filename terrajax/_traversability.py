@@ -100,41 +100,83 @@ _MAX_STEPS = 30
 _FALLBACK_GUESSES = ((0.1, 0.0, 0.0), (0.3, 0.1, 0.0), (0.3, -0.1, 0.0))
 
 
+#: Cells per Newton batch of a map row. A row's cells are solved in batches
+#: of this many, the cells that need an attempt first: a cold-start retry of
+#: the few cells whose warm start failed (typically 1-4 of 72) then iterates a
+#: batch of 24, not the whole row (it was 56 % of a 100 x 72 map's Newton
+#: passes, counted; see benchmarks/README.md).
+_CELLS = 24
+
+
 def _solve_row(soil, rover, a, headings, s_max, nodes, guess, alive):
     """Balance of one map row: the warm start, then the cold starts where it failed.
 
-    A `while_loop` over attempts, not a Python loop: attempt 0 starts every
-    live cell from `guess`, attempt k from `_FALLBACK_GUESSES[k - 1]` only
-    the cells still unconverged; the Newton solver and the wheel-force kernel
-    inside it are traced once, and attempts stop as soon as no cell needs one.
+    One `while_loop` over (attempt, batch), not a Python loop: attempt 0
+    starts every live cell from `guess`, attempt k from `_FALLBACK_GUESSES[k -
+    1]` only the cells still unconverged; each attempt runs over batches of
+    `_CELLS` cells gathered from the cells that need it, so that the Newton
+    solver and the wheel-force kernel inside it are traced once, and
+    attempts stop as soon as no cell needs one. Every cell iterates on its
+    own (the solver is elementwise over cells), so the batching does not
+    change a cell's result.
     """
+    n_h = headings.shape[0]
+    size = min(_CELLS, n_h)
+    batches = -(-n_h // size)
+    pad = batches * size - n_h
     starts = jnp.asarray(_FALLBACK_GUESSES, guess.dtype)
     n_attempts = starts.shape[0] + 1
+    slots = jnp.arange(size)
 
-    def start_of(k):
-        cold = jnp.broadcast_to(starts[jnp.maximum(k - 1, 0)], guess.shape)
-        return jnp.where(k == 0, guess, cold)
+    def queue(need):
+        # The cells needing the attempt first, in row order; padded with the
+        # first cells (never inside the last batch's valid slots, see below).
+        order = jnp.argsort(~need, stable=True)
+        return jnp.concatenate([order, order[:pad]]), jnp.sum(need)
 
     def attempt(carry):
-        k, best = carry
-        retry = jnp.where(k == 0, alive, alive & ~best.converged)
-        sol = solve_balance(
-            soil, rover, a, headings, s_max, nodes, start_of(k), active=retry, max_steps=_MAX_STEPS
+        k, batch, order, count, best = carry
+        idx = jax.lax.dynamic_slice(order, (batch * size,), (size,))
+        valid = batch * size + slots < count
+        start = jnp.where(
+            k == 0, guess[idx], jnp.broadcast_to(starts[jnp.maximum(k - 1, 0)], (size, 3))
         )
-        use = jnp.where(k == 0, True, retry & sol.converged)
+        sol = solve_balance(
+            soil,
+            rover,
+            a[idx],
+            headings[idx],
+            s_max,
+            nodes,
+            start,
+            active=valid,
+            max_steps=_MAX_STEPS,
+        )
+        use = valid & ((k == 0) | sol.converged)
 
-        def pick(new, old):
-            return jnp.where(use.reshape(use.shape + (1,) * (jnp.ndim(new) - use.ndim)), new, old)
+        def put(old, new):
+            keep = use.reshape(use.shape + (1,) * (jnp.ndim(new) - 1))
+            return old.at[idx].set(jnp.where(keep, new, old[idx]))
 
-        return k + 1, jax.tree_util.tree_map(pick, sol, best)
+        best = jax.tree_util.tree_map(put, best, sol)
+        batch = batch + 1
+        finished = batch * size >= count
+        k = jnp.where(finished, k + 1, k)
+        next_order, next_count = queue(alive & ~best.converged)
+        order = jnp.where(finished, next_order, order)
+        count = jnp.where(finished, next_count, count)
+        return k, jnp.where(finished, 0, batch), order, count, best
 
     def more(carry):
-        k, best = carry
-        return (k == 0) | ((k < n_attempts) & jnp.any(alive & ~best.converged))
+        k, _, _, count, _ = carry
+        return (k < n_attempts) & (count > 0)
 
     # A placeholder, not an evaluation: the solver is traced once, in the loop.
+    # Cells no attempt reaches (not alive) keep it: their start, not converged,
+    # and their true wheel loads.
     best0 = placeholder_balance(guess, wheel_loads(rover, a, headings))
-    return jax.lax.while_loop(more, attempt, (0, best0))[1]
+    order0, count0 = queue(alive)
+    return jax.lax.while_loop(more, attempt, (0, 0, order0, count0, best0))[4]
 
 
 def _map_cells(soil, rover, slopes, headings, s_max, nodes):
