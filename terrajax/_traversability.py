@@ -129,8 +129,10 @@ def _solve_row(soil, rover, a, headings, s_max, nodes, guess, alive):
     slots = jnp.arange(size)
 
     def queue(need):
-        # The cells needing the attempt first, in row order; padded with the
-        # first cells (never inside the last batch's valid slots, see below).
+        # The cells needing the attempt first, in row order, padded to whole
+        # batches with the first entries. Those belong to batch 0, so a padding
+        # slot (never valid: count <= n_h) never shares a batch with the same
+        # cell's valid slot, and each batch scatters to distinct cells.
         order = jnp.argsort(~need, stable=True)
         return jnp.concatenate([order, order[:pad]]), jnp.sum(need)
 
