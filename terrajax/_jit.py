@@ -24,6 +24,8 @@ import functools
 import jax
 import jaxlib
 
+from ._program_cache import ProgramCache
+
 __all__ = ["jit", "COMPILER_OPTIONS"]
 
 
@@ -62,15 +64,30 @@ _is_top_level = _top_level_check()
 
 
 class _Jitted:
-    """A top-level call compiles with `COMPILER_OPTIONS`; a traced one stages plainly."""
+    """A top-level call compiles with `COMPILER_OPTIONS`; a traced one stages plainly.
+
+    A top-level call goes through the on-disk program cache when the
+    application has turned it on (`set_program_cache`): a program compiled
+    by an earlier process is loaded without tracing.
+    """
 
     def __init__(self, fun, kwargs):
         self._top = jax.jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
         self._nested = jax.jit(fun, **kwargs)
+        self._programs = ProgramCache(
+            fun,
+            self._top,
+            kwargs.get("static_argnames", ()),
+            kwargs.get("static_argnums", ()),
+            COMPILER_OPTIONS,
+        )
         functools.update_wrapper(self, fun)
 
     def __call__(self, *args, **kwargs):
-        return (self._top if _is_top_level() else self._nested)(*args, **kwargs)
+        if not _is_top_level():
+            return self._nested(*args, **kwargs)
+        out = self._programs(args, kwargs)
+        return self._top(*args, **kwargs) if out is NotImplemented else out
 
     def __getattr__(self, name):  # lower, trace, eval_shape, _cache_size, ...
         top = self.__dict__.get("_top")  # absent on a copy made without __init__

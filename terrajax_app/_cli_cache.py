@@ -3,8 +3,11 @@
 Each command compiles its solvers once and then runs them briefly, so most
 of a cold run is XLA compilation. The command line therefore enables JAX's
 persistent compilation cache: a second run loads the compiled executables
-instead of compiling them again. The library (`import terrajax`) never does
-this: process-wide configuration belongs to the application.
+instead of compiling them again. Beside it, in ``programs/``, terrajax's own
+cache of compiled entry points (`terrajax.set_program_cache`) lets a second
+run skip tracing and lowering as well, which JAX's cache cannot (its key is
+the lowered program). The library (`import terrajax`) never does either:
+process-wide configuration belongs to the application.
 
 Where (first that applies):
 
@@ -28,6 +31,7 @@ __all__ = [
     "ENV_NO_CACHE",
     "ENV_CACHE_DIR",
     "MIN_COMPILE_TIME_S",
+    "PROGRAMS_SUBDIR",
     "default_cache_dir",
     "resolve_cache_dir",
     "compilation_cache",
@@ -40,6 +44,10 @@ ENV_CACHE_DIR = "TERRAJAX_CACHE_DIR"
 #: than to load, and would only grow the folder. JAX's default (1 s) would
 #: leave out many of the project's 0.5-1 s kernels.
 MIN_COMPILE_TIME_S = 0.5
+
+#: terrajax's own cache of compiled entry points (`terrajax.set_program_cache`),
+#: inside the same folder: a second run loads them without tracing.
+PROGRAMS_SUBDIR = "programs"
 
 _OPTIONS = (
     "jax_compilation_cache_dir",
@@ -113,14 +121,20 @@ def compilation_cache(no_cache: bool) -> Iterator[Path | None]:
                 file=sys.stderr,
             )
             path = None
+    import terrajax as tj
+
+    saved_programs = tj.program_cache_dir()
     try:
         if path is None:
             jax.config.update("jax_enable_compilation_cache", False)
+            tj.set_program_cache(None)
         else:
             jax.config.update("jax_enable_compilation_cache", True)
             jax.config.update("jax_compilation_cache_dir", str(path))
             jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
+            tj.set_program_cache(path / PROGRAMS_SUBDIR)
         yield path
     finally:
         for name, value in saved.items():
             jax.config.update(name, value)
+        tj.set_program_cache(saved_programs)

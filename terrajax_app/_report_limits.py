@@ -252,5 +252,8 @@ def _climbing_limit(soil, rover):
 # the limits and the sensitivities share it, where a plain `max_slope` would
 # compile a second program (6.7 s of the report's 96). Forward mode: the same
 # run time as reverse mode for these ~15 fields, and it compiles in 16 s
-# against 20 s (measured; no transposed program).
-_climbing_limit_and_gradient = tj.jit(jax.jacfwd(_climbing_limit, has_aux=True))
+# against 20 s (measured; no transposed program). A module-level function (not
+# the `jacfwd` closure itself), so that terrajax's program cache can key it.
+@tj.jit
+def _climbing_limit_and_gradient(soil, rover):
+    return jax.jacfwd(_climbing_limit, has_aux=True)(soil, rover)

@@ -1,0 +1,303 @@
+"""An on-disk cache of terrajax's compiled entry points, keyed without tracing.
+
+JAX's persistent compilation cache saves the XLA compile, but its key is the
+lowered program: a second process still traces and lowers every entry point
+before it can look anything up, and for this project that is most of a warm
+run (`terrajax report`, second run: 22 s tracing and 5 s lowering of 40 s,
+measured in session 8). This cache stores the compiled executable itself
+(`jax.experimental.serialize_executable`) under a key computed from what the
+trace depends on, so a hit costs a file read and a load (0.5 s for
+`max_slope`, against 7 s to compile or 2.5 s to trace, lower and load from
+JAX's cache).
+
+The key holds:
+  * the function (module and qualified name; module-level functions only);
+  * its static arguments (plain data only: numbers, strings, tuples,
+    NamedTuples, frozen dataclasses of those), defaults included;
+  * the pytree structure, shapes, dtypes and weak types of the others;
+  * a hash of every source file of terrajax and of the function's package,
+    so an edited checkout never loads a stale program;
+  * the JAX and jaxlib versions, the float64 mode and the configuration that
+    changes a trace, the compile options, the backend, and this CPU's model
+    and instruction-set flags (a cache folder shared between machines).
+
+A program with host callbacks or side effects (a progress callback) is
+never written: its executable refers to this process's Python objects. Off
+unless the application turns it on (`set_program_cache`); the library never
+does. Files are written atomically (temporary file, then rename); one that
+cannot be read is compiled again and replaced.
+
+References:
+    JAX documentation, "Ahead-of-time lowering and compilation" and
+    `jax.experimental.serialize_executable`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import hashlib
+import inspect
+import os
+import pickle
+import platform
+import sys
+import tempfile
+from pathlib import Path
+
+import jax
+import jaxlib
+import numpy as np
+
+__all__ = ["set_program_cache", "program_cache_dir", "ProgramCache"]
+
+#: The folder in use (None: off). Module state, set by the application.
+_DIR: list[Path | None] = [None]
+_SOURCE_HASHES: dict[str, str] = {}
+_ENVIRONMENT: list[str | None] = [None]
+_FORMAT = "terrajax-program-1"
+
+
+def set_program_cache(path: str | os.PathLike | None) -> Path | None:
+    """Turns the on-disk cache of compiled entry points on (a folder) or off (None).
+
+    Args:
+        path: Folder for the cached programs (created when first written), or
+            None to turn the cache off.
+
+    Returns:
+        The previous folder, or None.
+    """
+    previous = _DIR[0]
+    _DIR[0] = None if path is None else Path(path).expanduser()
+    return previous
+
+
+def program_cache_dir() -> Path | None:
+    """The folder of the on-disk program cache, or None when it is off."""
+    return _DIR[0]
+
+
+class _Unkeyable(Exception):
+    """A static argument whose value is not plain data: no stable key."""
+
+
+def _plain(x) -> str:
+    """A repr of plain data that is the same in every process, else _Unkeyable."""
+    if x is None or isinstance(x, (bool, int, str, enum.Enum)):
+        return repr(x)
+    if isinstance(x, float):
+        return float.hex(x)
+    if isinstance(x, (np.integer, np.floating, np.bool_)):
+        return f"{type(x).__name__}({x!r})"
+    if isinstance(x, tuple) and hasattr(x, "_fields"):  # NamedTuple
+        return f"{type(x).__qualname__}({','.join(_plain(v) for v in x)})"
+    if isinstance(x, (tuple, list)):
+        return f"{type(x).__name__}({','.join(_plain(v) for v in x)})"
+    if isinstance(x, dict):
+        return "dict(" + ",".join(f"{_plain(k)}:{_plain(v)}" for k, v in sorted(x.items())) + ")"
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        fields = (f"{f.name}={_plain(getattr(x, f.name))}" for f in dataclasses.fields(x))
+        return f"{type(x).__qualname__}({','.join(fields)})"
+    raise _Unkeyable(type(x).__name__)
+
+
+def _source_hash(package: str) -> str:
+    """sha256 of every .py file of an imported package (sorted by path)."""
+    if package not in _SOURCE_HASHES:
+        digest = hashlib.sha256()
+        module = sys.modules.get(package)
+        for root in getattr(module, "__path__", None) or [os.path.dirname(module.__file__)]:
+            for path in sorted(Path(root).rglob("*.py")):
+                digest.update(str(path.relative_to(root)).encode())
+                digest.update(path.read_bytes())
+        _SOURCE_HASHES[package] = digest.hexdigest()
+    return _SOURCE_HASHES[package]
+
+
+def _cpu_fingerprint() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = [ln for ln in f if ln.startswith(("model name", "flags"))][:2]
+    except OSError:
+        lines = []
+    return platform.machine() + platform.processor() + "".join(lines)
+
+
+def _environment() -> str:
+    """Everything outside the call that the compiled program depends on."""
+    if _ENVIRONMENT[0] is None:
+        backend = jax.devices()[0].client
+        _ENVIRONMENT[0] = "|".join(
+            [
+                _FORMAT,
+                jax.__version__,
+                jaxlib.__version__,
+                sys.version.split()[0],
+                backend.platform,
+                backend.platform_version,
+                jax.devices()[0].device_kind,
+                hashlib.sha256(_cpu_fingerprint().encode()).hexdigest(),
+                _source_hash("terrajax"),
+            ]
+        )
+    options = (
+        "jax_debug_nans",
+        "jax_debug_infs",
+        "jax_default_matmul_precision",
+        "jax_numpy_dtype_promotion",
+        "jax_numpy_rank_promotion",
+    )
+    # float64 mode through its effect (it can be set per thread by jax.enable_x64).
+    x64 = jax.dtypes.canonicalize_dtype(np.float64)
+    return "|".join([_ENVIRONMENT[0], str(x64)] + [repr(getattr(jax.config, o)) for o in options])
+
+
+def _native_kernels_ready() -> bool:
+    """Initialises jaxlib's LAPACK kernels, as lowering `eigh` or `solve` would.
+
+    A loaded executable calls them by address and was never lowered in this
+    process; uninitialised, the call crashes the process (measured: a loaded
+    `eigh` segfaults). Where the initialiser is not found (another jaxlib),
+    nothing is loaded.
+    """
+    if not _LAPACK_READY:
+        try:
+            from jaxlib import lapack
+
+            lapack._lapack.initialize()
+        except Exception:
+            return False
+        _LAPACK_READY.append(True)
+    return True
+
+
+_LAPACK_READY: list[bool] = []
+
+
+def _leaf_type(x) -> str:
+    if isinstance(x, jax.Array):
+        if len(x.devices()) != 1:
+            raise _Unkeyable("sharded array")
+        return f"{x.dtype.str}{x.shape}{'w' if x.weak_type else ''}"
+    if isinstance(x, (bool, int, float, complex)):
+        return type(x).__name__  # weakly typed: its dtype follows the x64 mode
+    if isinstance(x, (np.ndarray, np.generic)):
+        return f"{x.dtype.str}{np.shape(x)}"
+    raise _Unkeyable(type(x).__name__)
+
+
+class ProgramCache:
+    """The compiled programs of one jitted function, in memory and on disk.
+
+    Args:
+        fun: The Python function (module level, no closure: its key is its name).
+        jitted: ``jax.jit(fun, ...)`` with the options it compiles with.
+        static_argnames, static_argnums: As given to `jax.jit`.
+        compiler_options: Part of the key.
+    """
+
+    def __init__(self, fun, jitted, static_argnames=(), static_argnums=(), compiler_options=None):
+        self._jitted = jitted
+        self._memory: dict[str, jax.stages.Compiled] = {}
+        self._signature = None
+        self._name = None
+        qualname = getattr(fun, "__qualname__", "")
+        module = getattr(fun, "__module__", None)
+        if (
+            inspect.isfunction(fun)
+            and fun.__closure__ is None
+            and "<" not in qualname
+            and module in sys.modules
+        ):
+            self._signature = inspect.signature(fun)
+            self._name = f"{module}:{qualname}:{_plain(compiler_options or {})}"
+            self._package = module.split(".")[0]
+            names = (static_argnames,) if isinstance(static_argnames, str) else static_argnames
+            nums = (static_argnums,) if isinstance(static_argnums, int) else static_argnums
+            params = list(self._signature.parameters)
+            self._static = set(names or ()) | {params[i] for i in (nums or ())}
+
+    def __call__(self, args, kwargs):
+        """The call's result, or NotImplemented where the cache does not apply."""
+        if self._name is None or _DIR[0] is None or jax.device_count() != 1:
+            return NotImplemented
+        try:
+            bound = self._signature.bind(*args, **kwargs)
+        except TypeError:
+            return NotImplemented  # jit raises its own error
+        positional = [
+            p.name
+            for p in self._signature.parameters.values()
+            if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+        ]
+        static_positions = {i for i, n in enumerate(positional) if n in self._static}
+        dyn_args = [a for i, a in enumerate(args) if i not in static_positions]
+        dyn_kwargs = {k: v for k, v in kwargs.items() if k not in self._static}
+        try:
+            key = self._key(bound, dyn_args, dyn_kwargs)
+        except _Unkeyable:
+            return NotImplemented
+        compiled = self._memory.get(key)
+        if compiled is None:
+            compiled = self._load(key)
+        if compiled is None:
+            compiled = self._jitted.lower(*args, **kwargs).compile()
+            self._store(key, compiled)
+        self._memory[key] = compiled
+        return compiled(*dyn_args, **dyn_kwargs)
+
+    def _key(self, bound, dyn_args, dyn_kwargs) -> str:
+        bound.apply_defaults()
+        statics = sorted((n, _plain(v)) for n, v in bound.arguments.items() if n in self._static)
+        leaves, tree = jax.tree_util.tree_flatten((dyn_args, dyn_kwargs))
+        parts = [
+            self._name,
+            _environment(),
+            _source_hash(self._package),
+            repr(statics),
+            str(tree),
+            ",".join(_leaf_type(x) for x in leaves),
+        ]
+        return hashlib.sha256("\n".join(parts).encode()).hexdigest()
+
+    def _path(self, key: str) -> Path:
+        return _DIR[0] / f"{key}.program"
+
+    def _load(self, key: str):
+        from jax.experimental import serialize_executable
+
+        if not _native_kernels_ready():
+            return None
+        try:
+            with open(self._path(key), "rb") as f:
+                blob, in_tree, out_tree = pickle.load(f)
+            return serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
+        except FileNotFoundError:
+            return None
+        except Exception:  # unreadable or from an incompatible writer: compile again
+            return None
+
+    def _store(self, key: str, compiled) -> None:
+        from jax.experimental import serialize_executable
+
+        unloaded = getattr(compiled._executable, "_unloaded_executable", None)
+        if unloaded is None or any(
+            getattr(unloaded, name, None)
+            for name in ("host_callbacks", "ordered_effects", "unordered_effects")
+        ):
+            return  # refers to this process's Python objects (callbacks, effects)
+        try:
+            blob = pickle.dumps(serialize_executable.serialize(compiled))
+            folder = _DIR[0]
+            folder.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".program")
+            try:
+                with os.fdopen(fd, "wb") as f:
+                    f.write(blob)
+                os.replace(tmp, self._path(key))
+            except BaseException:
+                os.unlink(tmp)
+                raise
+        except Exception:  # a cache is an optimisation: the result stands without it
+            return
