@@ -22,7 +22,9 @@ The key holds:
     and instruction-set flags (a cache folder shared between machines).
 
 A program with host callbacks or side effects (a progress callback) is
-never written: its executable refers to this process's Python objects. Off
+never written: its executable refers to this process's Python objects. Nor
+is one that JAX loaded from its own persistent cache (it re-serialises
+without its compiled code); a cold run writes both caches. Off
 unless the application turns it on (`set_program_cache`); the library never
 does. Files are written atomically (temporary file, then rename); one that
 cannot be read is compiled again and replaced.
@@ -43,6 +45,7 @@ import pickle
 import platform
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import jax
@@ -53,6 +56,8 @@ __all__ = ["set_program_cache", "program_cache_dir", "ProgramCache"]
 
 #: The folder in use (None: off). Module state, set by the application.
 _DIR: list[Path | None] = [None]
+#: Programs of this process by key (every function's: the key names it).
+_MEMORY: dict[str, jax.stages.Compiled] = {}
 _SOURCE_HASHES: dict[str, str] = {}
 _ENVIRONMENT: list[str | None] = [None]
 _FORMAT = "terrajax-program-1"
@@ -60,6 +65,9 @@ _FORMAT = "terrajax-program-1"
 
 def set_program_cache(path: str | os.PathLike | None) -> Path | None:
     """Turns the on-disk cache of compiled entry points on (a folder) or off (None).
+
+    Programs this process has already loaded or compiled are forgotten, so
+    the next call of each entry point reads the (new) folder.
 
     Args:
         path: Folder for the cached programs (created when first written), or
@@ -69,6 +77,7 @@ def set_program_cache(path: str | os.PathLike | None) -> Path | None:
         The previous folder, or None.
     """
     previous = _DIR[0]
+    _MEMORY.clear()
     _DIR[0] = None if path is None else Path(path).expanduser()
     return previous
 
@@ -173,6 +182,28 @@ def _native_kernels_ready() -> bool:
 
 
 _LAPACK_READY: list[bool] = []
+_HITS = threading.local()
+
+
+def _count_hit(event, **kwargs):
+    if event == "/jax/compilation_cache/cache_hits":
+        _HITS.count = getattr(_HITS, "count", 0) + 1
+
+
+def _jax_cache_hits() -> int:
+    """Hits of JAX's persistent compilation cache on this thread so far.
+
+    An executable that JAX loaded from its own cache serialises without its
+    compiled functions (measured: loading it fails with "Function ... not
+    found"), so such a compile is not written here; a compile that missed is.
+    """
+    if not _LISTENING:
+        jax.monitoring.register_event_listener(_count_hit)
+        _LISTENING.append(True)
+    return getattr(_HITS, "count", 0)
+
+
+_LISTENING: list[bool] = []
 
 
 def _leaf_type(x) -> str:
@@ -199,7 +230,6 @@ class ProgramCache:
 
     def __init__(self, fun, jitted, static_argnames=(), static_argnums=(), compiler_options=None):
         self._jitted = jitted
-        self._memory: dict[str, jax.stages.Compiled] = {}
         self._signature = None
         self._name = None
         qualname = getattr(fun, "__qualname__", "")
@@ -238,13 +268,15 @@ class ProgramCache:
             key = self._key(bound, dyn_args, dyn_kwargs)
         except _Unkeyable:
             return NotImplemented
-        compiled = self._memory.get(key)
+        compiled = _MEMORY.get(key)
         if compiled is None:
             compiled = self._load(key)
         if compiled is None:
+            hits = _jax_cache_hits()
             compiled = self._jitted.lower(*args, **kwargs).compile()
-            self._store(key, compiled)
-        self._memory[key] = compiled
+            if _jax_cache_hits() == hits:
+                self._store(key, compiled)
+        _MEMORY[key] = compiled
         return compiled(*dyn_args, **dyn_kwargs)
 
     def _key(self, bound, dyn_args, dyn_kwargs) -> str:

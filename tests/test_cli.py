@@ -298,6 +298,8 @@ def test_second_process_reads_the_cache_and_gives_the_same_numbers(tmp_path, cac
     first = _sweep_process(tmp_path / "a", env)
     entries = {p.name: p.stat().st_mtime_ns for p in cache.iterdir()}
     assert entries, "the first run wrote nothing to the cache"
+    # terrajax's program cache (the compiled entry points, loaded without tracing).
+    assert any((cache / "programs").glob("*.program"))
     second = _sweep_process(tmp_path / "b", env)
     assert second == first
     # Nothing recompiled: a compiled function would have been written again.

@@ -1,0 +1,144 @@
+"""terrajax's on-disk program cache (`terrajax.set_program_cache`).
+
+A program is written once, loaded without tracing by a fresh cache (as a
+second process would: the in-memory table and JAX's caches are cleared), and
+gives the same numbers bit for bit. What must never be cached is not: calls
+under another trace, closures, non-plain static arguments, programs with
+host callbacks, and a turned-off cache writes nothing. The command-line
+round trip across processes is in test_cli.py.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import terrajax as tj
+
+
+@tj.jit
+def _scaled_sum(x, scale):
+    return jnp.sum(jnp.sin(x) * scale)
+
+
+def _with_callback(x):
+    jax.debug.callback(lambda v: None, x)
+    return 2.0 * x
+
+
+_with_callback_jit = tj.jit(_with_callback)
+
+
+def _halved(x, mode):
+    return x / 2 if mode == "half" else x
+
+
+_halved_jit = tj.jit(_halved, static_argnames="mode")
+
+
+@pytest.fixture
+def cache_dir(tmp_path):
+    previous = tj.set_program_cache(tmp_path / "programs")
+    yield tmp_path / "programs"
+    tj.set_program_cache(previous)
+
+
+def _traces_of(name, fn):
+    """fn()'s result and how many times JAX traced the function `name` meanwhile."""
+    seen = []
+
+    def listen(event, duration, **kwargs):
+        if event.endswith("jaxpr_trace_duration") and kwargs.get("fun_name") == name:
+            seen.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        out = fn()
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    return out, len(seen)
+
+
+def _forget(cache_dir):
+    """As a new process: nothing compiled in memory (setting the folder forgets its
+    loaded programs) or in JAX."""
+    tj.set_program_cache(cache_dir)
+    jax.clear_caches()
+
+
+def test_a_cached_program_is_loaded_without_tracing_and_gives_the_same_numbers(cache_dir):
+    x = jnp.linspace(0.0, 1.0, 7)
+    first, traced = _traces_of("_scaled_sum", lambda: _scaled_sum(x, 3.0))
+    assert traced == 1 and len(list(cache_dir.glob("*.program"))) == 1
+    _forget(cache_dir)
+    again, traced = _traces_of("_scaled_sum", lambda: _scaled_sum(x, 3.0))
+    assert traced == 0
+    assert float(again) == float(first) == pytest.approx(3.0 * float(np.sum(np.sin(x))), 1e-14)
+    # Another shape is another program; a new scale is not (it is traced, not static).
+    _scaled_sum(jnp.ones(3), 1.0)
+    _scaled_sum(x, 5.0)
+    assert len(list(cache_dir.glob("*.program"))) == 2
+
+
+def test_a_static_argument_is_part_of_the_key(cache_dir):
+    assert float(_halved_jit(4.0, mode="half")) == 2.0
+    assert float(_halved_jit(4.0, mode="same")) == 4.0
+    _forget(cache_dir)
+    assert float(_halved_jit(4.0, mode="same")) == 4.0
+    assert float(_halved_jit(4.0, mode="half")) == 2.0
+    assert len(list(cache_dir.glob("*.program"))) == 2
+
+
+def test_an_unreadable_file_is_compiled_again_and_replaced(cache_dir):
+    x = jnp.arange(4.0)
+    expected = float(_scaled_sum(x, 2.0))
+    (path,) = cache_dir.glob("*.program")
+    path.write_bytes(b"not a program")
+    _forget(cache_dir)
+    out, traced = _traces_of("_scaled_sum", lambda: _scaled_sum(x, 2.0))
+    assert float(out) == expected and traced == 1
+    assert path.read_bytes() != b"not a program"
+
+
+def test_what_must_not_be_cached_is_not(cache_dir):
+    # A host callback refers to this process's Python objects.
+    assert float(_with_callback_jit(1.5)) == 3.0
+    # A closure has no stable name; a plain jax.jit is never touched.
+    scale = 4.0
+    assert float(tj.jit(lambda x: x * scale)(2.0)) == 8.0
+    # Under a caller's trace the function is staged, not looked up.
+    assert float(jax.jit(lambda x: _scaled_sum(x, 1.0))(jnp.zeros(2))) == 0.0
+    assert not cache_dir.exists() or not any(cache_dir.iterdir())
+
+
+def test_off_writes_nothing(tmp_path):
+    previous = tj.set_program_cache(None)
+    try:
+        assert tj.program_cache_dir() is None
+        _scaled_sum(jnp.ones(5), 1.0)
+    finally:
+        tj.set_program_cache(previous)
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_program_from_jax_s_own_cache_is_never_stored_broken(tmp_path):
+    """The contact kernel (`forces_at_sinkage`), compiled, then compiled again where
+    JAX's persistent cache (on in this suite) has it: an executable JAX loaded from
+    its cache re-serialises without its code, so it must not be written here, and
+    whatever is in the folder must load and give the same numbers bit for bit."""
+    soil, wheel = tj.soils.get("ishigami2006-regolith"), tj.Wheel(0.09, 0.11)
+    args = (soil, wheel, 0.01, np.linspace(-0.5, 0.9, 5), 0.2)
+    previous = tj.set_program_cache(tmp_path / "one")
+    try:
+        first = tj.forces_at_sinkage(*args)
+        _forget(tmp_path / "two")  # JAX's cache now holds the kernel (> 0.5 s compile)
+        second = tj.forces_at_sinkage(*args)
+        for folder in ("one", "two"):
+            _forget(tmp_path / folder)
+            again = tj.forces_at_sinkage(*args)
+            for a, b in zip(
+                jax.tree_util.tree_leaves((first, second)), 2 * jax.tree_util.tree_leaves(again)
+            ):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    finally:
+        tj.set_program_cache(previous)
