@@ -18,7 +18,7 @@ import sys
 import time
 import traceback
 
-ALL = ("contact", "profile", "sweep", "grad", "fit", "limits", "solvers")
+ALL = ("contact", "profile", "sweep", "grad", "fit", "limits", "solvers", "report")
 
 
 def _benchmarks(args):
@@ -71,6 +71,11 @@ def _benchmarks(args):
 
         return bench_solvers.run(quick=args.quick, budget_s=budget)
 
+    def report():
+        from . import bench_report
+
+        return bench_report.run(quick=args.quick)
+
     return dict(
         contact=contact,
         profile=profile,
@@ -79,6 +84,7 @@ def _benchmarks(args):
         fit=fit,
         limits=limits,
         solvers=solvers,
+        report=report,
     )
 
 
