@@ -22,9 +22,11 @@ The key holds:
     and instruction-set flags (a cache folder shared between machines).
 
 A program with host callbacks or side effects (a progress callback) is
-never written: its executable refers to this process's Python objects. Nor
-is one that JAX loaded from its own persistent cache (it re-serialises
-without its compiled code); a cold run writes both caches. Off
+never written: its executable refers to this process's Python objects. One
+that JAX loaded from its own persistent cache re-serialises without its
+compiled code, so it is compiled once more, past JAX's cache, and that is
+stored (the case of a program whose source hash changed but whose HLO did
+not). Off
 unless the application turns it on (`set_program_cache`); the library never
 does. Files are written atomically (temporary file, then rename); one that
 cannot be read is compiled again and replaced.
@@ -195,7 +197,8 @@ def _jax_cache_hits() -> int:
 
     An executable that JAX loaded from its own cache serialises without its
     compiled functions (measured: loading it fails with "Function ... not
-    found"), so such a compile is not written here; a compile that missed is.
+    found"), so such a compile is not written here (see
+    `_compile_past_jax_cache`).
     """
     if not _LISTENING:
         jax.monitoring.register_event_listener(_count_hit)
@@ -204,6 +207,27 @@ def _jax_cache_hits() -> int:
 
 
 _LISTENING: list[bool] = []
+
+
+def _compile_past_jax_cache(lowered, options):
+    """`lowered.compile()` with JAX's persistent cache off for this one compile.
+
+    Taken only where JAX's cache had the program and ours did not (ours is
+    keyed by the source, so an edit or upgrade that leaves a program's HLO as
+    it was): one more XLA compile, after which the program is stored here and
+    every later run loads it. JAX's setting is restored at once.
+    """
+    from jax.experimental.compilation_cache import compilation_cache
+
+    enabled = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    compilation_cache.reset_cache()
+    try:
+        # Options given (the jit's own): a new compile, not the Lowered's memo.
+        return lowered.compile(compiler_options=dict(options))
+    finally:
+        jax.config.update("jax_enable_compilation_cache", enabled)
+        compilation_cache.reset_cache()
 
 
 def _leaf_type(x) -> str:
@@ -230,6 +254,7 @@ class ProgramCache:
 
     def __init__(self, fun, jitted, static_argnames=(), static_argnums=(), compiler_options=None):
         self._jitted = jitted
+        self._options = dict(compiler_options or {})
         self._signature = None
         self._name = None
         qualname = getattr(fun, "__qualname__", "")
@@ -272,10 +297,12 @@ class ProgramCache:
         if compiled is None:
             compiled = self._load(key)
         if compiled is None:
+            lowered = self._jitted.lower(*args, **kwargs)
             hits = _jax_cache_hits()
-            compiled = self._jitted.lower(*args, **kwargs).compile()
-            if _jax_cache_hits() == hits:
-                self._store(key, compiled)
+            compiled = lowered.compile()
+            if _jax_cache_hits() != hits:  # loaded by JAX: not storable, compile it
+                compiled = _compile_past_jax_cache(lowered, self._options)
+            self._store(key, compiled)
         _MEMORY[key] = compiled
         return compiled(*dyn_args, **dyn_kwargs)
 

@@ -124,8 +124,9 @@ def test_off_writes_nothing(tmp_path):
 def test_a_program_from_jax_s_own_cache_is_never_stored_broken(tmp_path):
     """The contact kernel (`forces_at_sinkage`), compiled, then compiled again where
     JAX's persistent cache (on in this suite) has it: an executable JAX loaded from
-    its cache re-serialises without its code, so it must not be written here, and
-    whatever is in the folder must load and give the same numbers bit for bit."""
+    its cache re-serialises without its code, so it is compiled once more past JAX's
+    cache and that is stored; both folders' programs load and give the same numbers
+    bit for bit."""
     soil, wheel = tj.soils.get("ishigami2006-regolith"), tj.Wheel(0.09, 0.11)
     args = (soil, wheel, 0.01, np.linspace(-0.5, 0.9, 5), 0.2)
     previous = tj.set_program_cache(tmp_path / "one")
@@ -133,6 +134,7 @@ def test_a_program_from_jax_s_own_cache_is_never_stored_broken(tmp_path):
         first = tj.forces_at_sinkage(*args)
         _forget(tmp_path / "two")  # JAX's cache now holds the kernel (> 0.5 s compile)
         second = tj.forces_at_sinkage(*args)
+        assert any((tmp_path / "two").glob("*.program"))
         for folder in ("one", "two"):
             _forget(tmp_path / folder)
             again = tj.forces_at_sinkage(*args)
