@@ -58,6 +58,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ._jit import jit
+
 __all__ = [
     "BearingCapacity",
     "lateral_bearing_capacity",
@@ -90,6 +92,7 @@ def _safe_pow(x, p):
     return jnp.where(pos, jnp.where(pos, x, 1.0) ** p, 0.0)
 
 
+@jit
 def lateral_bearing_capacity(
     soil, width, radius, sinkage, theta_f, theta_r, normal_load, lateral_load, ground_slope, gravity
 ) -> BearingCapacity:
@@ -172,6 +175,7 @@ def wheel_ground_inclination(rover, slope, heading):
     return jnp.arcsin(jnp.sin(slope)[..., None] * across)
 
 
+@jit
 def soil_failure_ratio(soil, rover, forces, loads, slope, heading):
     """max_i V_i / V_ult,i over the wheels (>= 1: the soil beside a wheel fails), (...).
 

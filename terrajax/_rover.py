@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._gravity import EARTH
+from ._jit import jit
 from ._params import Wheel, _pytree_dataclass, check_finite_array, is_concrete
 
 __all__ = [
@@ -259,6 +260,7 @@ def flat_load_shares(positions):
     return _load_coefficients(jnp.asarray(positions))[0]
 
 
+@jit
 def wheel_loads(rover: Rover, slope, heading=0.0):
     """Normal load of every wheel on a slope (SPEC §6), N.
 
@@ -284,6 +286,7 @@ def wheel_loads(rover: Rover, slope, heading=0.0):
     return u * fz + ax * mx + ay * my
 
 
+@jit
 def tipover_slope(rover: Rover, heading=0.0):
     """Smallest slope at which some wheel load reaches zero, rad (closed form).
 
