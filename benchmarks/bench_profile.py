@@ -122,9 +122,9 @@ def _census(jaxpr, fine_steps: float, mult: float = 1.0, counts=None) -> Counter
 def _phases(n: int, repeats: int, budget_s: float) -> dict:
     """ns/state of the kernel's pieces, float64, timed interleaved on n states.
 
-    coarse F_z: `contact_integrals(normal_only=True)` at the predictor's
-    node count (two per solve); one F_z: the same at the default level (each
-    fine secant step evaluates one, usually two per solve); all forces: the
+    one F_z: `contact_integrals(normal_only=True)` at the default level
+    (each secant step of the sinkage solve evaluates one, usually three per
+    solve); all forces: the
     full `contact_integrals` (the final evaluation); all forces + d/dh: the
     same under `jax.jvp` in h (what a gradient linearises at the root, not
     the forward pass); solve: `solve_sinkage`; total: `_wheel_forces`.
@@ -134,7 +134,6 @@ def _phases(n: int, repeats: int, budget_s: float) -> dict:
 
     import terrajax as tj
     from terrajax import solve_sinkage
-    from terrajax.kernels import PREDICTOR_NODES
     from terrajax.kernels import contact_integrals
     from terrajax.kernels import wheel_forces as _wheel_forces
 
@@ -153,8 +152,7 @@ def _phases(n: int, repeats: int, budget_s: float) -> dict:
         return contact_integrals(soil, wheel, h, st["slip"], st["slip_angle"], 9.80665)
 
     fns = {
-        "coarse F_z (predictor step)": tj.jit(lambda h: fz(h, PREDICTOR_NODES)),
-        "one F_z (fine secant step)": tj.jit(fz),
+        "one F_z (secant step)": tj.jit(fz),
         "all forces + d/dh (gradient's linearisation)": tj.jit(
             lambda h: jax.jvp(forces, (h,), (jnp.ones_like(h),))
         ),

@@ -2,28 +2,24 @@
 
 The solve iterates on y = log h with the residual
 log F_z(e^y) - log W, which is close to linear in y (F_z grows like
-h^(n + 1/2)). It runs in two phases:
-
-1. A predictor on a coarse quadrature (`PREDICTOR_NODES` per panel, a
-   third of the nodes, values only): from a closed-form start (Bekker's
-   rigid wheel extended to the paper's rear region, within ~20 % in F_z), a
-   chord step with the closed form's slope n + 1/2, then a secant step. It
-   lands within ~3e-4 of the fine root (measured over the whole envelope on
-   every preset but snow).
-2. A safeguarded secant iteration on the fine quadrature (values only),
-   usually two evaluations: the first step uses the predictor's coarse
-   secant slope, the next the secant through the two fine evaluations. A
-   secant step from residuals r_prev, r leaves ~C |r_prev r| with C ~ 0.02
-   measured, so the loop stops after applying one from
-   |r_prev r| <= trusted_residual^2 = rtol / 0.5 (a margin of 25 on C).
-   Every step is safeguarded by a bracket [lo, hi] updated from the
-   evaluated signs (F_z is continuous, F_z(0) = 0): a step that leaves the
-   bracket bisects instead. The physical root is the first crossing
-   F_z = W as the wheel sinks from the surface; with lo starting at the
-   surface, the safeguarded iteration stays in the bracket that contains
-   it whenever F_z < W below the start. Two value evaluations cost about
-   what one Newton evaluation with its JVP does, and the residual is traced
-   once instead of twice with its tangent (compile 30 % shorter).
+h^(n + 1/2)). From a closed-form start (Bekker's rigid wheel extended to
+the paper's rear region, within ~20 % in F_z) it runs a safeguarded secant
+iteration on the quadrature (values only), usually three evaluations: the
+first step uses the closed form's slope n + 1/2, the next ones the secant
+through the last two evaluations. A secant step from residuals r_prev, r
+leaves ~C |r_prev r| with C ~ 0.02 measured, so the loop stops after
+applying one from |r_prev r| <= trusted_residual^2 = rtol / 0.5 (a margin
+of 25 on C). Every step is safeguarded by a bracket [lo, hi] updated from
+the evaluated signs (F_z is continuous, F_z(0) = 0): a step that leaves the
+bracket bisects instead. The physical root is the first crossing F_z = W
+as the wheel sinks from the surface; with lo starting at the surface, the
+safeguarded iteration stays in the bracket that contains it whenever
+F_z < W below the start. Two value evaluations cost about what one Newton
+evaluation with its JVP does, and the residual is traced once instead of
+twice with its tangent (compile 30 % shorter). A predictor on a coarse
+quadrature (two evaluations at 4 nodes per panel) saved one fine
+evaluation but no time, and its second traced copy of the integrals cost
+10-15 % of every compile that holds the kernel: removed (docs/model.md).
 
 Derivatives come from the implicit function theorem at the root,
 dh = (dW - dF_z/dp dp)/(dF_z/dh), never from unrolling the iterations.
@@ -57,7 +53,7 @@ from ._jit import jit
 from ._params import Soil, Wheel, is_concrete
 from ._results import RESULTS
 from ._root_forces import forces_at_root
-from ._solvers import quadrature_tolerance, safeguarded_secant, secant_predict
+from ._solvers import quadrature_tolerance, safeguarded_secant
 from ._validation import as_state_arrays, check_domain, field_shapes, state_is_valid, validate_state
 
 __all__ = [
@@ -67,21 +63,16 @@ __all__ = [
     "solve_sinkage",
     "residual_tolerance",
     "CHUNK_STATES",
-    "PREDICTOR_NODES",
 ]
 
 #: Deepest sinkage the solve may use, as a fraction of the radius.
 MAX_SINKAGE_RATIO = 1.0 - 1e-6
 #: Shallowest: the bracket's lower end (F_z is below any load there).
 MIN_SINKAGE_RATIO = 1e-12
-#: Fine evaluations per state at most. Ordinary states take 2; a state whose
+#: Evaluations per state at most. Ordinary states take 3; a state whose
 #: root sits where F_z is steep and the log residual clamped below it (e.g.
 #: braking with a high friction angle, F_z < 0 until h ~ r) bisects, ~40.
 MAX_STEPS = 64
-#: Gauss-Legendre nodes per panel of the predictor's coarse quadrature, and
-#: its evaluations (a chord step, then a secant step).
-PREDICTOR_NODES = 4
-PREDICTOR_STEPS = 2
 #: States per block of a large batch: the kernel maps over blocks so that its
 #: (state x node) temporaries stay in cache. CPU time per state is flat from
 #: 1024 to 8192 (within 4 %); on two cores 4096 ran 8.14 us/state against
@@ -170,13 +161,7 @@ def _sinkage_root(soil, wheel, load, slip, slip_angle, gravity, nodes):
     y0 = jnp.broadcast_to(jnp.log(start), shape).astype(dtype)
     y_lo, y_hi = y_min.astype(dtype), y_max.astype(dtype)
     exponent = soil.n + soil.n1 * jnp.abs(slip)
-    slope0 = jnp.broadcast_to(exponent + 0.5, shape).astype(dtype)
-    if PREDICTOR_NODES < nodes:
-        y0, slope = secant_predict(
-            _log_residual(params, PREDICTOR_NODES), y0, slope0, y_lo, y_hi, PREDICTOR_STEPS
-        )
-    else:
-        slope = slope0
+    slope = jnp.broadcast_to(exponent + 0.5, shape).astype(dtype)
     y_star, converged, pinned, steps = safeguarded_secant(
         _log_residual(params, nodes),
         y0,

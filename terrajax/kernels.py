@@ -10,7 +10,6 @@ never inspect values, out-of-domain states come back as NaN with
 from ._contact import contact_integrals as contact_integrals
 from ._forces import unchecked_forces_at_sinkage as forces_at_sinkage
 from ._rover import _unchecked_replace as unchecked_replace
-from ._sinkage import PREDICTOR_NODES as PREDICTOR_NODES
 from ._sinkage import unchecked_wheel_forces as wheel_forces
 from ._sweep import _sweep_jit as sweep_grid
 
@@ -20,5 +19,4 @@ __all__ = [
     "contact_integrals",
     "sweep_grid",
     "unchecked_replace",
-    "PREDICTOR_NODES",
 ]

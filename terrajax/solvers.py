@@ -18,7 +18,6 @@ from ._solvers import quadrature_tolerance as quadrature_tolerance
 from ._solvers import lm_message as lm_message
 from ._solvers import residual_normal_equations as residual_normal_equations
 from ._solvers import safeguarded_secant as safeguarded_secant
-from ._solvers import secant_predict as secant_predict
 from ._solvers import worst_status as worst_status
 
 __all__ = [
@@ -36,6 +35,5 @@ __all__ = [
     "quadrature_tolerance",
     "residual_normal_equations",
     "safeguarded_secant",
-    "secant_predict",
     "worst_status",
 ]

@@ -156,8 +156,9 @@ def test_real_smooth_wheel_fit():
     log = fitting.load_log(fitting.builtin_log("cmu_k10mini/smooth"))
     sel = fitting.select(log, slip_min=-0.01, max_slip_angle=math.radians(30))
     assert sel.n_rows == 45
+    # c fixed at 0, where these data put it (the next test): the same compiled fit.
     with pytest.warns(fitting.IdentifiabilityWarning):
-        res = fitting.fit_soil(sel, fixed=REAL_FIXED)
+        res = fitting.fit_soil(sel, fixed={**REAL_FIXED, "c": 0.0})
     print(res.summary())
     assert res.converged and res.failed_rows == 0
     assert [round(a.slip_angle_deg) for a in res.per_angle] == [0, 15, 30]
@@ -341,7 +342,8 @@ def test_cmu_grouser_default_fit_is_finite():
     # Rows kept by load_log(out_of_domain="keep") are left out by fit_soil, by line.
     raw = fitting.load_log(fitting.builtin_log("cmu_k10mini/grouser"), out_of_domain="keep")
     with pytest.warns(fitting.DomainWarning, match=r"27 of 189 rows .* lines 164, 165"):
-        short = fitting.fit_soil(raw, max_iter=3)
+        # 4 starts as above: the same compiled fit (max_iter is not compiled in).
+        short = fitting.fit_soil(raw, starts=4, max_iter=3)
     assert [e[1] for e in short.excluded] == [line for line, _ in log.meta.dropped]
     assert "27 rows outside the model's domain left out" in short.message
     with pytest.raises(ValueError, match="outside the model's domain"):

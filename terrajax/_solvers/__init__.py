@@ -20,7 +20,6 @@ from ._bracket import bracketed_root as bracketed_root
 from ._dense import NewtonResult as NewtonResult
 from ._dense import dense_newton as dense_newton
 from ._elementwise import safeguarded_secant as safeguarded_secant
-from ._elementwise import secant_predict as secant_predict
 from ._implicit import implicit_root as implicit_root
 from ._implicit import zero_tangent as zero_tangent
 from ._lm import LM_REASONS as LM_REASONS

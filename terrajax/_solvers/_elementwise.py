@@ -1,9 +1,8 @@
 """Elementwise safeguarded Newton for monotone scalar equations (one per state).
 
 Used by the sinkage solve: every state of a batch solves its own f(y) = 0
-with f increasing through its first root. A cheap predictor (a chord step
-and a secant step on a coarse model of f) is followed by a bracketed
-secant iteration on f itself; both use values only.
+with f increasing through its first root, by a bracketed secant iteration
+on values only.
 """
 
 from __future__ import annotations
@@ -11,51 +10,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["secant_predict", "safeguarded_secant"]
-
-
-def secant_predict(f, y0, slope0, y_lo, y_hi, steps: int = 2):
-    """A chord step with slope `slope0`, then secant steps, on f (values only).
-
-    The result stays in [y_lo, y_hi]; a poor prediction costs the safeguarded
-    phase more steps, never a wrong root.
-
-    Args:
-        f: Elementwise function (a cheap model of the equation).
-        y0: Start, any shape.
-        slope0: Model slope df/dy (> 0), shape of y0.
-        y_lo, y_hi: Bounds of y.
-        steps: Evaluations of f (static).
-
-    Returns:
-        (y, slope): the predicted root and the last usable secant slope of f
-        there (`slope0` where no secant was usable), shapes of y0.
-    """
-
-    def step(_, carry):
-        y_prev, r_prev, y, slope = carry
-        value = f(y)
-        secant = (value - r_prev) / jnp.where(y != y_prev, y - y_prev, 1.0)
-        usable = (
-            jnp.isfinite(r_prev)
-            & jnp.isfinite(secant)
-            & (secant > 0.3 * slope0)
-            & (secant < 3.0 * slope0)
-        )
-        slope = jnp.where(usable, secant, slope)
-        y_new = jnp.clip(y - value / slope, y_lo, y_hi)
-        return y, value, jnp.where(jnp.isfinite(y_new), y_new, y), slope
-
-    nan = jnp.full_like(y0, jnp.nan)
-    _, _, y, slope = jax.lax.fori_loop(0, steps, step, (y0, nan, y0, slope0))
-    return y, slope
+__all__ = ["safeguarded_secant"]
 
 
 def safeguarded_secant(f, y0, slope0, y_lo, y_hi, trusted, max_steps):
     """Secant iteration on f(y) = 0 (values only), f increasing through its first root.
 
-    The first step uses the model slope `slope0` (e.g. from a predictor on a
-    coarse model of f); later steps use the secant through the last two
+    The first step uses the model slope `slope0` (e.g. of a closed-form
+    approximation of f); later steps use the secant through the last two
     evaluations, kept only while it is within [0.3, 3] x `slope0`. The
     bracket [lo, hi] keeps f(lo) < 0 <= f(hi) (hi = y_hi until an evaluation
     shows f >= 0); a step that leaves it is replaced by bisection (or by a
