@@ -4,9 +4,10 @@ Three runs of the command line's main job in fresh processes, one after the
 other, on one cache folder:
 
 1. **cold**: the folder is empty (what CI and a first run on a machine see);
-2. **warm, JAX's cache only**: the folder as the cold run left it, but without
-   terrajax's ``programs/`` (the previous behaviour: every entry point is
-   traced and lowered again, then XLA's compile is loaded from JAX's cache);
+2. **warm, JAX's cache only**: the folder as the cold run left it, with
+   terrajax's program cache kept off in that process (the behaviour before
+   it: every entry point is traced and lowered again, then XLA's compile is
+   loaded from JAX's cache);
 3. **warm**: both caches, as a user's second run (entry points loaded without
    tracing).
 
@@ -34,12 +35,20 @@ from ._common import ROOT
 _VOLATILE = ("timings_s", "generated")
 
 
-def _report(out: Path, cache: Path) -> tuple[float, dict]:
+# The command line with terrajax's program cache kept off (JAX's stays on).
+_WITHOUT_PROGRAMS = (
+    "import sys, terrajax; terrajax.set_program_cache = lambda path: None; "
+    "from terrajax_app.cli import main; sys.exit(main(sys.argv[1:]))"
+)
+
+
+def _report(out: Path, cache: Path, programs: bool = True) -> tuple[float, dict]:
     env = dict(os.environ, TERRAJAX_CACHE_DIR=str(cache))
     env.pop("TERRAJAX_NO_CACHE", None)
+    command = ["-m", "terrajax_app.cli"] if programs else ["-c", _WITHOUT_PROGRAMS]
     t0 = time.perf_counter()
     subprocess.run(
-        [sys.executable, "-m", "terrajax_app.cli", "report", "--out", str(out), "--quiet"],
+        [sys.executable, *command, "report", "--out", str(out), "--quiet"],
         check=True,
         cwd=ROOT,
         env=env,
@@ -57,13 +66,7 @@ def run(quick: bool = False) -> dict:
         runs = {}
         results = {}
         for name in ("cold", "warm_jax_cache_only", "warm"):
-            if name == "warm_jax_cache_only":
-                kept = work / "programs-kept"
-                shutil.move(cache / "programs", kept)
-            wall, res = _report(work / name, cache)
-            if name == "warm_jax_cache_only":
-                shutil.rmtree(cache / "programs", ignore_errors=True)
-                shutil.move(kept, cache / "programs")
+            wall, res = _report(work / name, cache, programs=name != "warm_jax_cache_only")
             runs[name] = dict(wall_s=round(wall, 2), steps_s=res["timings_s"])
             results[name] = {k: v for k, v in res.items() if k not in _VOLATILE}
         same = all(results[n] == results["cold"] for n in results)
