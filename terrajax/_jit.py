@@ -74,13 +74,7 @@ class _Jitted:
     def __init__(self, fun, kwargs):
         self._top = jax.jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
         self._nested = jax.jit(fun, **kwargs)
-        self._programs = ProgramCache(
-            fun,
-            self._top,
-            kwargs.get("static_argnames", ()),
-            kwargs.get("static_argnums", ()),
-            COMPILER_OPTIONS,
-        )
+        self._programs = ProgramCache(fun, self._top, kwargs, COMPILER_OPTIONS)
         functools.update_wrapper(self, fun)
 
     def __call__(self, *args, **kwargs):

@@ -117,7 +117,7 @@ def _source_hash(package: str) -> str:
     """sha256 of every .py file of an imported package (sorted by path)."""
     if package not in _SOURCE_HASHES:
         digest = hashlib.sha256()
-        module = sys.modules.get(package)
+        module = sys.modules[package]
         for root in getattr(module, "__path__", None) or [os.path.dirname(module.__file__)]:
             for path in sorted(Path(root).rglob("*.py")):
                 digest.update(str(path.relative_to(root)).encode())
@@ -149,19 +149,32 @@ def _environment() -> str:
                 backend.platform_version,
                 jax.devices()[0].device_kind,
                 hashlib.sha256(_cpu_fingerprint().encode()).hexdigest(),
+                np.__version__,
                 _source_hash("terrajax"),
             ]
         )
-    options = (
-        "jax_debug_nans",
-        "jax_debug_infs",
-        "jax_default_matmul_precision",
-        "jax_numpy_dtype_promotion",
-        "jax_numpy_rank_promotion",
-    )
     # float64 mode through its effect (it can be set per thread by jax.enable_x64).
     x64 = jax.dtypes.canonicalize_dtype(np.float64)
-    return "|".join([_ENVIRONMENT[0], str(x64)] + [repr(getattr(jax.config, o)) for o in options])
+    flags = [os.environ.get(name, "") for name in ("XLA_FLAGS", "LIBTPU_INIT_ARGS")]
+    options = [repr(getattr(jax.config, name, None)) for name in _TRACE_OPTIONS]
+    return "|".join([_ENVIRONMENT[0], str(x64), *flags, *options])
+
+
+#: JAX settings that change a trace or its compilation (beside the float64 mode).
+_TRACE_OPTIONS = (
+    "jax_debug_nans",
+    "jax_debug_infs",
+    "jax_default_matmul_precision",
+    "jax_numpy_dtype_promotion",
+    "jax_numpy_rank_promotion",
+    "jax_explicit_x64_dtypes",
+    "jax_enable_checks",
+    "jax_threefry_partitionable",
+    "jax_default_prng_impl",
+    "jax_optimization_level",
+    "jax_memory_fitting_level",
+    "jax_use_shardy_partitioner",
+)
 
 
 def _native_kernels_ready() -> bool:
@@ -219,26 +232,46 @@ def _compile_past_jax_cache(lowered, options):
     """
     from jax.experimental.compilation_cache import compilation_cache
 
-    enabled = jax.config.jax_enable_compilation_cache
-    jax.config.update("jax_enable_compilation_cache", False)
-    compilation_cache.reset_cache()
-    try:
-        # Options given (the jit's own): a new compile, not the Lowered's memo.
-        return lowered.compile(compiler_options=dict(options))
-    finally:
-        jax.config.update("jax_enable_compilation_cache", enabled)
+    with _TOGGLE:  # one toggle at a time: each restores what it found
+        enabled = jax.config.jax_enable_compilation_cache
+        jax.config.update("jax_enable_compilation_cache", False)
         compilation_cache.reset_cache()
+        try:
+            # Options given (the jit's own): a new compile, not the Lowered's memo.
+            return lowered.compile(compiler_options=dict(options))
+        finally:
+            jax.config.update("jax_enable_compilation_cache", enabled)
+            compilation_cache.reset_cache()
+
+
+_TOGGLE = threading.Lock()
+
+
+def _tree_key(tree) -> str:
+    """The pytree structure with each node's full type name and its data as plain data.
+
+    `str(treedef)` is not a key: it names classes without their module and
+    abbreviates long node data (numpy arrays) with "...".
+    """
+    data = tree.node_data()
+    if data is None:
+        return "*"
+    kind, aux = data
+    children = ",".join(_tree_key(c) for c in tree.children())
+    return f"{kind.__module__}.{kind.__qualname__}[{_plain(aux)}]({children})"
 
 
 def _leaf_type(x) -> str:
     if isinstance(x, jax.Array):
-        if len(x.devices()) != 1:
+        devices = x.devices()
+        if len(devices) != 1:
             raise _Unkeyable("sharded array")
-        return f"{x.dtype.str}{x.shape}{'w' if x.weak_type else ''}"
+        weak = "w" if x.weak_type else ""
+        return f"{x.dtype}{x.shape}{weak}@{next(iter(devices))}{'c' if x.committed else ''}"
     if isinstance(x, (bool, int, float, complex)):
         return type(x).__name__  # weakly typed: its dtype follows the x64 mode
     if isinstance(x, (np.ndarray, np.generic)):
-        return f"{x.dtype.str}{np.shape(x)}"
+        return f"np.{x.dtype}{np.shape(x)}"
     raise _Unkeyable(type(x).__name__)
 
 
@@ -246,53 +279,92 @@ class ProgramCache:
     """The compiled programs of one jitted function, in memory and on disk.
 
     Args:
-        fun: The Python function (module level, no closure: its key is its name).
-        jitted: ``jax.jit(fun, ...)`` with the options it compiles with.
-        static_argnames, static_argnums: As given to `jax.jit`.
+        fun: The Python function: module level, no closure, no ``*args`` or
+            ``**kwargs`` (its key is its name and its named parameters).
+        jitted: ``jax.jit(fun, **jit_kwargs)`` with the options it compiles with.
+        jit_kwargs: The keyword arguments of that `jax.jit` (part of the key;
+            its static arguments are inferred from them as `jax.jit` does).
         compiler_options: Part of the key.
     """
 
-    def __init__(self, fun, jitted, static_argnames=(), static_argnums=(), compiler_options=None):
+    def __init__(self, fun, jitted, jit_kwargs=None, compiler_options=None):
         self._jitted = jitted
         self._options = dict(compiler_options or {})
-        self._signature = None
         self._name = None
+        jit_kwargs = dict(jit_kwargs or {})
         qualname = getattr(fun, "__qualname__", "")
-        module = getattr(fun, "__module__", None)
-        if (
+        module = sys.modules.get(getattr(fun, "__module__", None) or "")
+        if not (
             inspect.isfunction(fun)
             and fun.__closure__ is None
             and "<" not in qualname
-            and module in sys.modules
+            and getattr(module, "__file__", None)
+            and module.__name__ != "__main__"
         ):
-            self._signature = inspect.signature(fun)
-            self._name = f"{module}:{qualname}:{_plain(compiler_options or {})}"
-            self._package = module.split(".")[0]
-            names = (static_argnames,) if isinstance(static_argnames, str) else static_argnames
-            nums = (static_argnums,) if isinstance(static_argnums, int) else static_argnums
-            params = list(self._signature.parameters)
-            self._static = set(names or ()) | {params[i] for i in (nums or ())}
+            return
+        self._signature = inspect.signature(fun)
+        params = list(self._signature.parameters.values())
+        if any(p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD) for p in params):
+            return
+        positional = [
+            p.name for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+        ]
+        names = jit_kwargs.get("static_argnames") or ()
+        nums = jit_kwargs.get("static_argnums") or ()
+        names = (names,) if isinstance(names, str) else tuple(names)
+        nums = (nums,) if isinstance(nums, int) else tuple(nums)
+        # As jax.jit: each of the two is inferred from the other only when it is not given.
+        if names and not nums:
+            nums = tuple(i for i, n in enumerate(positional) if n in names)
+        elif nums and not names:
+            names = tuple(positional[i] for i in nums if -len(positional) <= i < len(positional))
+        self._static_positions = {i % len(positional) for i in nums} if positional else set()
+        self._static_names = set(names)
+        self._positional = positional
+        try:
+            # Hashed now, at import: the code that runs is the code that was imported.
+            self._name = "|".join(
+                [
+                    f"{module.__name__}:{qualname}",
+                    _plain(self._options),
+                    _plain(jit_kwargs),
+                    _source_hash(module.__name__.split(".")[0]),
+                ]
+            )
+        except (_Unkeyable, OSError):
+            self._name = None
 
     def __call__(self, args, kwargs):
         """The call's result, or NotImplemented where the cache does not apply."""
-        if self._name is None or _DIR[0] is None or jax.device_count() != 1:
+        if (
+            self._name is None
+            or _DIR[0] is None
+            or jax.config.jax_disable_jit
+            or jax.device_count() != 1
+        ):
             return NotImplemented
         try:
             bound = self._signature.bind(*args, **kwargs)
-        except TypeError:
-            return NotImplemented  # jit raises its own error
-        positional = [
-            p.name
-            for p in self._signature.parameters.values()
-            if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
-        ]
-        static_positions = {i for i, n in enumerate(positional) if n in self._static}
-        dyn_args = [a for i, a in enumerate(args) if i not in static_positions]
-        dyn_kwargs = {k: v for k, v in kwargs.items() if k not in self._static}
-        try:
-            key = self._key(bound, dyn_args, dyn_kwargs)
-        except _Unkeyable:
+            bound.apply_defaults()
+            static = {
+                n: v
+                for i, (n, v) in enumerate(bound.arguments.items())
+                if n in self._static_names
+                or (i < len(self._positional) and i in self._static_positions)
+            }
+            dyn_args = [a for i, a in enumerate(args) if i not in self._static_positions]
+            dyn_kwargs = {k: v for k, v in kwargs.items() if k not in self._static_names}
+            leaves, tree = jax.tree_util.tree_flatten((dyn_args, dyn_kwargs))
+            parts = [
+                self._name,
+                _environment(),
+                repr(sorted((n, _plain(v)) for n, v in static.items())),
+                _tree_key(tree),
+                ",".join(_leaf_type(x) for x in leaves),
+            ]
+        except Exception:  # not keyable (or a call jit will reject): plain jit
             return NotImplemented
+        key = hashlib.sha256("\n".join(parts).encode()).hexdigest()
         compiled = _MEMORY.get(key)
         if compiled is None:
             compiled = self._load(key)
@@ -305,20 +377,6 @@ class ProgramCache:
             self._store(key, compiled)
         _MEMORY[key] = compiled
         return compiled(*dyn_args, **dyn_kwargs)
-
-    def _key(self, bound, dyn_args, dyn_kwargs) -> str:
-        bound.apply_defaults()
-        statics = sorted((n, _plain(v)) for n, v in bound.arguments.items() if n in self._static)
-        leaves, tree = jax.tree_util.tree_flatten((dyn_args, dyn_kwargs))
-        parts = [
-            self._name,
-            _environment(),
-            _source_hash(self._package),
-            repr(statics),
-            str(tree),
-            ",".join(_leaf_type(x) for x in leaves),
-        ]
-        return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
     def _path(self, key: str) -> Path:
         return _DIR[0] / f"{key}.program"

@@ -36,6 +36,13 @@ def _halved(x, mode):
 _halved_jit = tj.jit(_halved, static_argnames="mode")
 
 
+def _with_options(x, **options):
+    return x * options.get("scale", 1.0)
+
+
+_with_options_jit = tj.jit(_with_options, static_argnames="scale")
+
+
 @pytest.fixture
 def cache_dir(tmp_path):
     previous = tj.set_program_cache(tmp_path / "programs")
@@ -86,6 +93,7 @@ def test_a_static_argument_is_part_of_the_key(cache_dir):
     _forget(cache_dir)
     assert float(_halved_jit(4.0, mode="same")) == 4.0
     assert float(_halved_jit(4.0, mode="half")) == 2.0
+    assert float(_halved_jit(4.0, "same")) == 4.0  # positionally: the same program
     assert len(list(cache_dir.glob("*.program"))) == 2
 
 
@@ -108,6 +116,12 @@ def test_what_must_not_be_cached_is_not(cache_dir):
     assert float(tj.jit(lambda x: x * scale)(2.0)) == 8.0
     # Under a caller's trace the function is staged, not looked up.
     assert float(jax.jit(lambda x: _scaled_sum(x, 1.0))(jnp.zeros(2))) == 0.0
+    # **kwargs: a static name inside them would not be in the key.
+    assert float(_with_options_jit(2.0, scale=3.0)) == 6.0
+    assert float(_with_options_jit(2.0, scale=5.0)) == 10.0
+    # jax.disable_jit(): op by op, as plain jit.
+    with jax.disable_jit():
+        assert float(_scaled_sum(jnp.zeros(3), 1.0)) == 0.0
     assert not cache_dir.exists() or not any(cache_dir.iterdir())
 
 
