@@ -62,7 +62,7 @@ _DIR: list[Path | None] = [None]
 _MEMORY: dict[str, jax.stages.Compiled] = {}
 _SOURCE_HASHES: dict[str, str] = {}
 _ENVIRONMENT: list[str | None] = [None]
-_FORMAT = "terrajax-program-1"
+_FORMAT = "terrajax-program-2"
 
 
 def set_program_cache(path: str | os.PathLike | None) -> Path | None:
@@ -202,21 +202,38 @@ _HITS = threading.local()
 
 def _count_hit(event, **kwargs):
     if event == "/jax/compilation_cache/cache_hits":
-        _HITS.count = getattr(_HITS, "count", 0) + 1
+        _HITS.hits = getattr(_HITS, "hits", 0) + 1
 
 
-def _jax_cache_hits() -> int:
-    """Hits of JAX's persistent compilation cache on this thread so far.
+def _count_compile(event, duration, **kwargs):
+    if event == "/jax/core/compile/backend_compile_duration":
+        _HITS.compiles = getattr(_HITS, "compiles", 0) + 1
 
-    An executable that JAX loaded from its own cache serialises without its
-    compiled functions (measured: loading it fails with "Function ... not
-    found"), so such a compile is not written here (see
-    `_compile_past_jax_cache`).
+
+def _compiled_fresh(compile_fn):
+    """(fresh, compile_fn()): fresh when XLA compiled it here and then.
+
+    An executable that JAX loaded from its persistent cache serialises
+    without its compiled functions (measured: the loaded program fails with
+    "Function tan_divide_fusion not found"), and JAX's in-memory cache can
+    hand back such an executable later without a new event. So a program is
+    stored only when this thread saw a backend compile and no persistent
+    cache hit while it was built.
     """
     if not _LISTENING:
         jax.monitoring.register_event_listener(_count_hit)
+        jax.monitoring.register_event_duration_secs_listener(_count_compile)
         _LISTENING.append(True)
-    return getattr(_HITS, "count", 0)
+    hits, compiles = getattr(_HITS, "hits", 0), getattr(_HITS, "compiles", 0)
+    compiled = compile_fn()
+    fresh = getattr(_HITS, "hits", 0) == hits and getattr(_HITS, "compiles", 0) > compiles
+    return fresh, compiled
+
+
+#: A debug option that changes no code (the HLO modules to dump, where dumping
+#: is on at all), set to a value unique to a program: its compile then misses
+#: JAX's in-memory and persistent caches, which key on the compile options.
+_SALT_OPTION = "xla_dump_hlo_module_re"
 
 
 _LISTENING: list[bool] = []
@@ -225,10 +242,12 @@ _LISTENING: list[bool] = []
 def _compile_past_jax_cache(lowered, options):
     """`lowered.compile()` with JAX's persistent cache off for this one compile.
 
-    Taken only where JAX's cache had the program and ours did not (ours is
-    keyed by the source, so an edit or upgrade that leaves a program's HLO as
-    it was): one more XLA compile, after which the program is stored here and
-    every later run loads it. JAX's setting is restored at once.
+    Taken only where one of JAX's caches had the program and ours did not
+    (ours is keyed by the source, so an edit or upgrade that leaves a
+    program's HLO as it was; or a second key for the same HLO): one more XLA
+    compile, after which the program is stored here and every later run
+    loads it. `options` carry a salt (`_SALT_OPTION`) so that JAX's
+    in-memory cache misses too. JAX's setting is restored at once.
     """
     from jax.experimental.compilation_cache import compilation_cache
 
@@ -237,7 +256,6 @@ def _compile_past_jax_cache(lowered, options):
         jax.config.update("jax_enable_compilation_cache", False)
         compilation_cache.reset_cache()
         try:
-            # Options given (the jit's own): a new compile, not the Lowered's memo.
             return lowered.compile(compiler_options=dict(options))
         finally:
             jax.config.update("jax_enable_compilation_cache", enabled)
@@ -370,11 +388,12 @@ class ProgramCache:
             compiled = self._load(key)
         if compiled is None:
             lowered = self._jitted.lower(*args, **kwargs)
-            hits = _jax_cache_hits()
-            compiled = lowered.compile()
-            if _jax_cache_hits() != hits:  # loaded by JAX: not storable, compile it
-                compiled = _compile_past_jax_cache(lowered, self._options)
-            self._store(key, compiled)
+            fresh, compiled = _compiled_fresh(lowered.compile)
+            if not fresh:  # from one of JAX's caches: not storable, so compile it
+                salted = {**self._options, _SALT_OPTION: f"^terrajax-program-{key}$"}
+                fresh, compiled = _compiled_fresh(lambda: _compile_past_jax_cache(lowered, salted))
+            if fresh:
+                self._store(key, compiled)
         _MEMORY[key] = compiled
         return compiled(*dyn_args, **dyn_kwargs)
 

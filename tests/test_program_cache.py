@@ -66,6 +66,11 @@ def _traces_of(name, fn):
     return out, len(seen)
 
 
+def _forget_programs(cache_dir):
+    """Only the program table: JAX's in-memory compilation cache is kept."""
+    tj.set_program_cache(cache_dir)
+
+
 def _forget(cache_dir):
     """As a new process: nothing compiled in memory (setting the folder forgets its
     loaded programs) or in JAX."""
@@ -135,26 +140,29 @@ def test_off_writes_nothing(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
-def test_a_program_from_jax_s_own_cache_is_never_stored_broken(tmp_path):
-    """The contact kernel (`forces_at_sinkage`), compiled, then compiled again where
-    JAX's persistent cache (on in this suite) has it: an executable JAX loaded from
-    its cache re-serialises without its code, so it is compiled once more past JAX's
-    cache and that is stored; both folders' programs load and give the same numbers
-    bit for bit."""
+def test_a_program_from_jax_s_own_caches_is_never_stored_broken(tmp_path):
+    """The contact kernel (`forces_at_sinkage`). An executable that JAX loaded from
+    its persistent cache (on in this suite) re-serialises without its code, and
+    JAX's in-memory cache hands it back to a later compile without any event. Both
+    routes must end in a program that loads and gives the same numbers bit for bit:
+    such a compile is redone past JAX's caches before it is stored."""
     soil, wheel = tj.soils.get("ishigami2006-regolith"), tj.Wheel(0.09, 0.11)
     args = (soil, wheel, 0.01, np.linspace(-0.5, 0.9, 5), 0.2)
-    previous = tj.set_program_cache(tmp_path / "one")
+    previous = tj.set_program_cache(None)
     try:
-        first = tj.forces_at_sinkage(*args)
-        _forget(tmp_path / "two")  # JAX's cache now holds the kernel (> 0.5 s compile)
-        second = tj.forces_at_sinkage(*args)
-        assert any((tmp_path / "two").glob("*.program"))
+        first = tj.forces_at_sinkage(*args)  # plain jit: JAX's persistent cache has it now
+        jax.clear_caches()
+        tj.forces_at_sinkage(*args)  # loaded from JAX's persistent cache, kept in memory
+        _forget_programs(tmp_path / "one")  # JAX's in-memory cache is kept
+        via_memory = tj.forces_at_sinkage(*args)
+        _forget(tmp_path / "two")
+        via_disk = tj.forces_at_sinkage(*args)
         for folder in ("one", "two"):
+            assert any((tmp_path / folder).glob("*.program"))
             _forget(tmp_path / folder)
             again = tj.forces_at_sinkage(*args)
-            for a, b in zip(
-                jax.tree_util.tree_leaves((first, second)), 2 * jax.tree_util.tree_leaves(again)
-            ):
-                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+            for out in (via_memory, via_disk, again):
+                for a, b in zip(jax.tree_util.tree_leaves(first), jax.tree_util.tree_leaves(out)):
+                    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     finally:
         tj.set_program_cache(previous)
