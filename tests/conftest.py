@@ -3,10 +3,21 @@
 The library never sets either itself. The suite is dominated by XLA
 compilation (every test compiles its own solvers), so it keeps JAX's
 persistent compilation cache in the checkout (`.jax_cache/`, ignored by git):
-a second run of the suite loads what the first compiled. Kernels run at full
-optimisation (no XLA_FLAGS); no test asserts a timing. Command-line tests
-that start `terrajax` processes point them at the same folder
-(`TERRAJAX_CACHE_DIR`, see `cache_env`).
+a second run of the suite loads what the first compiled. No test asserts a
+timing. Command-line tests that start `terrajax` processes point them at the
+same folder (`TERRAJAX_CACHE_DIR`, see `cache_env`).
+
+The suite compiles for compile time, not run time (`TEST_XLA_FLAGS`, added
+to `XLA_FLAGS` of this process and of the processes it starts): XLA's
+classic loop emitters and LLVM at -O0. Measured from a cold cache on the
+2-core CPU: the whole suite in 3:04 against 4:57-5:30 with XLA's defaults, for
+the same 226 passes; one `operating_point` program compiles in 3.3 s
+instead of 9.5 s and runs 4.6x slower (158 against 34 ms), which the tests'
+small batches never feel. The arithmetic is the same IEEE operations on
+either path (results agree to ~1e-16 relative). The library and the
+command line never set these flags: `terrajax report` in `.ci/run` runs
+XLA's defaults end to end, and `TERRAJAX_TEST_XLA_DEFAULTS=1` runs the suite
+with them too.
 
 The suite runs on every core (pytest-xdist, `-n auto` in pyproject's addopts;
 `-n 0` runs it in one process): compilation is single-threaded, so two workers
@@ -28,6 +39,23 @@ CACHE_DIR = Path(
     os.environ.get("TERRAJAX_CACHE_DIR") or Path(__file__).resolve().parent.parent / ".jax_cache"
 ).resolve()
 
+#: XLA flags of the test processes (module docstring); benchmarks never use them.
+TEST_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=0")
+
+
+def with_test_xla_flags(flags: str = "") -> str:
+    """`flags` (an XLA_FLAGS value) with `TEST_XLA_FLAGS` added, unless turned off."""
+    if os.environ.get("TERRAJAX_TEST_XLA_DEFAULTS") == "1":
+        return flags
+    have = flags.split()
+    return " ".join(have + [f for f in TEST_XLA_FLAGS if f not in have])
+
+
+# Before JAX starts its backend (it reads XLA_FLAGS once, then); xdist workers
+# inherit the controller's environment, hence no flag twice.
+_flags = with_test_xla_flags(os.environ.get("XLA_FLAGS", ""))
+if _flags:
+    os.environ["XLA_FLAGS"] = _flags
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", str(CACHE_DIR))
 # As the command line (terrajax_app/_cli_cache.py): JAX's 1 s default would skip

@@ -45,7 +45,8 @@ print(json.dumps(out))
 def _run_4_devices():
     env = dict(
         os.environ,
-        XLA_FLAGS="--xla_force_host_platform_device_count=4",
+        # The suite's own flags (conftest) and 4 host devices.
+        XLA_FLAGS=os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4",
         JAX_PLATFORMS="cpu",
         PYTHONPATH=str(ROOT),
     )
@@ -118,7 +119,8 @@ print(json.dumps({"one": [r.values for r in one], "four": [r.values for r in fou
 def test_batch_fit_sharded_over_4_devices_matches_single_device():
     env = dict(
         os.environ,
-        XLA_FLAGS="--xla_force_host_platform_device_count=4",
+        # The suite's own flags (conftest) and 4 host devices.
+        XLA_FLAGS=os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4",
         JAX_PLATFORMS="cpu",
         PYTHONPATH=str(ROOT),
     )
