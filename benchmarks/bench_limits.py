@@ -36,10 +36,20 @@ except ImportError:  # earlier layout (for before/after comparisons)
     _limits.max_slope_crossing = _limits._max_slope_crossing
 
 
-def _compile(fn, *args, static=()):
-    """(compiled, seconds): trace, lower and compile `fn` for `args`."""
+def _compile(fn, *args, static=(), latency=False):
+    """(compiled, seconds): trace, lower and compile `fn` for `args`.
+
+    `latency`: the latency tier of a latency-bound entry point (`tj.set_compile_mode`).
+    """
     t0 = time.perf_counter()
-    compiled = tj.jit(fn, static_argnums=static).lower(*args).compile()
+    if not hasattr(tj, "set_compile_mode"):  # a commit before the tiers
+        return tj.jit(fn, static_argnums=static).lower(*args).compile(), time.perf_counter() - t0
+    jitted = tj.jit(fn, static_argnums=static, latency_bound=latency)
+    previous = tj.set_compile_mode("latency" if latency else "throughput")
+    try:
+        compiled = jitted.lower(*args).compile()
+    finally:
+        tj.set_compile_mode(previous)
     return compiled, time.perf_counter() - t0
 
 
@@ -67,11 +77,28 @@ def run(quick: bool = False) -> dict:
     }
 
     straight = lambda s, r: _climb.max_slope_climbing(s, r, 1.0, nodes)
-    c, out["max_slope_climb_compile_s"] = _compile(straight, soil, rover)
-    out["max_slope_climb_run_s"] = _run(c, soil, rover_ab)
     crossing = lambda s, r, h: _crossing.max_slope_crossing(s, r, h, 1.0, nodes)
-    c, out["max_slope_cross_compile_s"] = _compile(crossing, soil, rover, math.pi / 2)
-    out["max_slope_cross_run_s"] = _run(c, soil, rover, math.pi / 3)
+    # Both tiers of `max_slope` (a latency-bound entry point): the throughput
+    # program, then the one its first calls run; their answers must agree.
+    slopes_of = {}
+    for tier, latency in (("", False), ("_latency", True)):
+        if latency and not hasattr(tj, "set_compile_mode"):
+            continue  # a commit before the tiers
+        c, out[f"max_slope_climb{tier}_compile_s"] = _compile(
+            straight, soil, rover, latency=latency
+        )
+        out[f"max_slope_climb{tier}_run_s"] = _run(c, soil, rover_ab)
+        slopes_of[tier] = [float(c(soil, rover_ab).slope)]
+        c, out[f"max_slope_cross{tier}_compile_s"] = _compile(
+            crossing, soil, rover, math.pi / 2, latency=latency
+        )
+        out[f"max_slope_cross{tier}_run_s"] = _run(c, soil, rover, math.pi / 3)
+        slopes_of[tier].append(float(c(soil, rover, math.pi / 3).slope))
+    if "_latency" in slopes_of:
+        gap = max(abs(a - b) for a, b in zip(slopes_of[""], slopes_of["_latency"]))
+        out["tiers_slope_gap_rad"] = gap
+        if gap > 1e-12:
+            raise AssertionError(f"the two tiers' max_slope differ by {gap} rad")
     grad = jax.grad(lambda r, s: _climb.max_slope_climbing(s, r, 1.0, nodes).slope)
     c, out["grad_max_slope_compile_s"] = _compile(grad, rover, soil)
     out["grad_max_slope_run_s"] = _run(c, rover_ab, soil)
@@ -83,10 +110,10 @@ def run(quick: bool = False) -> dict:
         out[f"map_nodes{map_nodes}_run_s"] = _run(
             c, soil, rover, slopes, headings, repeats=1 if not quick else 3
         )
-    print(f"{'measurement':30} {'seconds':>10}")
+    print(f"{'measurement':34} {'seconds':>10}")
     for k, v in out.items():
         if k.endswith("_s"):
-            print(f"{k:30} {v:10.3f}")
+            print(f"{k:34} {v:10.3f}")
     print(
         f"(map {n_slopes} x {n_headings}; compile = trace + lower + XLA compile; run = "
         f"median compiled call; XLA_FLAGS={out['xla_flags']!r}; {jax.devices()[0]})"

@@ -16,6 +16,8 @@ from ._contact import DEFAULT_NODES as DEFAULT_NODES
 from ._contact import REFERENCE_NODES as REFERENCE_NODES
 from ._forces import WheelForces as WheelForces
 from ._jit import jit as jit
+from ._jit import compile_mode as compile_mode
+from ._jit import set_compile_mode as set_compile_mode
 from ._program_cache import program_cache_dir as program_cache_dir
 from ._program_cache import set_program_cache as set_program_cache
 from ._angles import contact_angles as contact_angles

@@ -15,6 +15,19 @@ one process): 19.5 -> 17.8 us of CPU time per state, results equal to
 
 The option exists from jaxlib 0.10 on (it is an experimental flag); with
 other versions the entry points compile with XLA's defaults.
+
+Latency-bound entry points. The slope-limit and operating-point solvers run
+on a few states per call, so a first call is almost all compilation
+(`max_slope` climbing: 5.7 s to compile, 0.04 s to run). Declared with
+`jit(..., latency_bound=True)`, such an entry point compiles its first
+`LATENCY_CALLS` top-level calls with `LATENCY_OPTIONS` as well: XLA's
+classic loop emitters and LLVM at -O0. Measured on the 2-core CPU (a
+37-slope crossing `operating_point`): compile 9.5 -> 3.3 s, run 34 -> 158 ms,
+results equal to ~1e-16 relative (the same IEEE operations, less optimised
+code). Calls after those run a program compiled for throughput, so a loop of
+many top-level calls pays the slower code for at most `LATENCY_CALLS` of
+them, then one full compile (the tiers of a JIT). `set_compile_mode` fixes
+either tier ("latency", "throughput") instead of this "auto" rule.
 """
 
 from __future__ import annotations
@@ -26,7 +39,14 @@ import jaxlib
 
 from ._program_cache import ProgramCache
 
-__all__ = ["jit", "COMPILER_OPTIONS"]
+__all__ = [
+    "jit",
+    "COMPILER_OPTIONS",
+    "LATENCY_OPTIONS",
+    "LATENCY_CALLS",
+    "set_compile_mode",
+    "compile_mode",
+]
 
 
 def _compiler_options() -> dict[str, str]:
@@ -40,6 +60,47 @@ def _compiler_options() -> dict[str, str]:
 
 #: XLA compile options of every terrajax entry point (see the module docstring).
 COMPILER_OPTIONS: dict[str, str] = _compiler_options()
+
+#: Options of a latency-bound entry point's first calls (module docstring); the
+#: same version gate (these are XLA debug options).
+LATENCY_OPTIONS: dict = (
+    {**COMPILER_OPTIONS, "xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 0}
+    if COMPILER_OPTIONS
+    else {}
+)
+
+#: Top-level calls of a latency-bound entry point compiled for latency ("auto" mode).
+LATENCY_CALLS = 16
+
+_MODES = ("auto", "latency", "throughput")
+_mode = ["auto"]
+
+
+def set_compile_mode(mode: str) -> str:
+    """How latency-bound entry points (`max_slope`, `operating_point`) compile.
+
+    Args:
+        mode: "auto" (the default: the first `LATENCY_CALLS` top-level calls
+            of each entry point run a program compiled for latency, later
+            calls one compiled for throughput), "latency" or "throughput"
+            (always that tier). Other entry points always compile for
+            throughput.
+
+    Returns:
+        The previous mode (to restore it).
+
+    Raises:
+        ValueError: an unknown mode.
+    """
+    if mode not in _MODES:
+        raise ValueError(f"compile mode {mode!r}: expected one of {', '.join(map(repr, _MODES))}")
+    previous, _mode[0] = _mode[0], mode
+    return previous
+
+
+def compile_mode() -> str:
+    """The current `set_compile_mode` mode."""
+    return _mode[0]
 
 
 def _top_level_check():
@@ -68,29 +129,45 @@ class _Jitted:
 
     A top-level call goes through the on-disk program cache when the
     application has turned it on (`set_program_cache`): a program compiled
-    by an earlier process is loaded without tracing.
+    by an earlier process is loaded without tracing. A latency-bound entry
+    point keeps a second tier compiled with `LATENCY_OPTIONS` (`_tier`).
     """
 
-    def __init__(self, fun, kwargs):
+    def __init__(self, fun, kwargs, latency_bound=False):
         self._top = jax.jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
         self._nested = jax.jit(fun, **kwargs)
         self._programs = ProgramCache(fun, self._top, kwargs, COMPILER_OPTIONS)
+        self._fast = None
+        if latency_bound and LATENCY_OPTIONS != COMPILER_OPTIONS:
+            fast = jax.jit(fun, compiler_options=LATENCY_OPTIONS, **kwargs)
+            self._fast = (fast, ProgramCache(fun, fast, kwargs, LATENCY_OPTIONS))
+        self._calls = 0
         functools.update_wrapper(self, fun)
+
+    def _tier(self):
+        """(jitted, program cache) the next top-level call uses."""
+        mode = _mode[0]
+        if self._fast is not None and (
+            mode == "latency" or (mode == "auto" and self._calls < LATENCY_CALLS)
+        ):
+            return self._fast
+        return self._top, self._programs
 
     def __call__(self, *args, **kwargs):
         if not _is_top_level():
             return self._nested(*args, **kwargs)
-        out = self._programs(args, kwargs)
-        return self._top(*args, **kwargs) if out is NotImplemented else out
+        top, programs = self._tier()
+        self._calls += 1
+        out = programs(args, kwargs)
+        return top(*args, **kwargs) if out is NotImplemented else out
 
     def __getattr__(self, name):  # lower, trace, eval_shape, _cache_size, ...
-        top = self.__dict__.get("_top")  # absent on a copy made without __init__
-        if top is None:
+        if self.__dict__.get("_top") is None:  # a copy made without __init__
             raise AttributeError(name)
-        return getattr(top, name)
+        return getattr(self._tier()[0], name)
 
 
-def jit(fun=None, **kwargs):
+def jit(fun=None, *, latency_bound: bool = False, **kwargs):
     """`jax.jit(fun, **kwargs)`, compiled with terrajax's `COMPILER_OPTIONS`.
 
     Called at the top level (not under a caller's `jit`, `vmap`, `grad`
@@ -98,9 +175,15 @@ def jit(fun=None, **kwargs):
     into the caller's computation as a plain `jax.jit` (JAX allows compile
     options on top-level functions only). Usable as `jit(f, static_argnames=...)`
     or as a decorator factory `@jit(static_argnames=...)`.
+
+    Args:
+        fun: The function.
+        latency_bound: A solver run on a few states per call, whose first
+            calls should compile fast (`LATENCY_OPTIONS`, `set_compile_mode`).
+        **kwargs: `jax.jit` arguments.
     """
     if fun is None:
-        return lambda f: jit(f, **kwargs)
+        return lambda f: jit(f, latency_bound=latency_bound, **kwargs)
     if _is_top_level is None:
         return jax.jit(fun, **kwargs)
-    return _Jitted(fun, kwargs)
+    return _Jitted(fun, kwargs, latency_bound)

@@ -76,8 +76,10 @@ __all__ = [
 ]
 
 
-max_slope_climbing_jit = jit(max_slope_climbing, static_argnames=("nodes",))
-_max_slope_crossing_jit = jit(max_slope_crossing, static_argnames=("nodes", "steps"))
+max_slope_climbing_jit = jit(max_slope_climbing, latency_bound=True, static_argnames=("nodes",))
+_max_slope_crossing_jit = jit(
+    max_slope_crossing, latency_bound=True, static_argnames=("nodes", "steps")
+)
 
 
 def max_slope(

@@ -397,7 +397,9 @@ def unchecked_operating_point(soil, rover, slope, heading, s_max, nodes, straigh
     )
 
 
-_operating_point_jit = jit(unchecked_operating_point, static_argnames=("nodes", "straight"))
+_operating_point_jit = jit(
+    unchecked_operating_point, latency_bound=True, static_argnames=("nodes", "straight")
+)
 
 
 def operating_point(

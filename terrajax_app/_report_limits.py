@@ -254,6 +254,6 @@ def _climbing_limit(soil, rover):
 # run time as reverse mode for these ~15 fields, and it compiles in 16 s
 # against 20 s (measured; no transposed program). A module-level function (not
 # the `jacfwd` closure itself), so that terrajax's program cache can key it.
-@tj.jit
+@tj.jit(latency_bound=True)
 def _climbing_limit_and_gradient(soil, rover):
     return jax.jacfwd(_climbing_limit, has_aux=True)(soil, rover)

@@ -39,6 +39,8 @@ WHITE_BOX = {
     ("tests/test_limits.py", "terrajax._crossing"): "counts kernel traces per solver",
     ("tests/test_limits.py", "terrajax._traversability"): "counts kernel traces per solver",
     ("tests/test_limits.py", "terrajax._design"): "the compiled design loop's cache size",
+    ("tests/test_compile_mode.py", "terrajax._jit"): "which tier's compiled function "
+    "each call used (their cache sizes), and the tier's call count",
     ("benchmarks/bench_fit.py", "fitting._core"): "times jacfwd vs linearize+vmap inside it",
     ("benchmarks/bench_fit.py", "fitting._rows"): "times jacfwd vs linearize+vmap inside it",
     ("benchmarks/bench_fit.py", "fitting._transforms"): "times jacfwd vs linearize+vmap",
