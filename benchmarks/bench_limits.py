@@ -78,27 +78,11 @@ def run(quick: bool = False) -> dict:
 
     straight = lambda s, r: _climb.max_slope_climbing(s, r, 1.0, nodes)
     crossing = lambda s, r, h: _crossing.max_slope_crossing(s, r, h, 1.0, nodes)
-    # Both tiers of `max_slope` (a latency-bound entry point): the throughput
-    # program, then the one its first calls run; their answers must agree.
-    slopes_of = {}
-    for tier, latency in (("", False), ("_latency", True)):
-        if latency and not hasattr(tj, "set_compile_mode"):
-            continue  # a commit before the tiers
-        c, out[f"max_slope_climb{tier}_compile_s"] = _compile(
-            straight, soil, rover, latency=latency
-        )
-        out[f"max_slope_climb{tier}_run_s"] = _run(c, soil, rover_ab)
-        slopes_of[tier] = [float(c(soil, rover_ab).slope)]
-        c, out[f"max_slope_cross{tier}_compile_s"] = _compile(
-            crossing, soil, rover, math.pi / 2, latency=latency
-        )
-        out[f"max_slope_cross{tier}_run_s"] = _run(c, soil, rover, math.pi / 3)
-        slopes_of[tier].append(float(c(soil, rover, math.pi / 3).slope))
-    if "_latency" in slopes_of:
-        gap = max(abs(a - b) for a, b in zip(slopes_of[""], slopes_of["_latency"]))
-        out["tiers_slope_gap_rad"] = gap
-        if gap > 1e-12:
-            raise AssertionError(f"the two tiers' max_slope differ by {gap} rad")
+    full = {}
+    full["climb"], out["max_slope_climb_compile_s"] = _compile(straight, soil, rover)
+    out["max_slope_climb_run_s"] = _run(full["climb"], soil, rover_ab)
+    full["cross"], out["max_slope_cross_compile_s"] = _compile(crossing, soil, rover, math.pi / 2)
+    out["max_slope_cross_run_s"] = _run(full["cross"], soil, rover, math.pi / 3)
     grad = jax.grad(lambda r, s: _climb.max_slope_climbing(s, r, 1.0, nodes).slope)
     c, out["grad_max_slope_compile_s"] = _compile(grad, rover, soil)
     out["grad_max_slope_run_s"] = _run(c, rover_ab, soil)
@@ -110,6 +94,22 @@ def run(quick: bool = False) -> dict:
         out[f"map_nodes{map_nodes}_run_s"] = _run(
             c, soil, rover, slopes, headings, repeats=1 if not quick else 3
         )
+    if hasattr(tj, "set_compile_mode"):
+        # The tier `max_slope`'s first calls run (a latency-bound entry point),
+        # last and each from empty in-process caches (JAX's traces included),
+        # as a first call sees it; its answers must equal the throughput tier's.
+        gaps = []
+        for name, fn, args, run_args in (
+            ("climb", straight, (soil, rover), (soil, rover_ab)),
+            ("cross", crossing, (soil, rover, math.pi / 2), (soil, rover, math.pi / 3)),
+        ):
+            jax.clear_caches()
+            fast, out[f"max_slope_{name}_latency_compile_s"] = _compile(fn, *args, latency=True)
+            out[f"max_slope_{name}_latency_run_s"] = _run(fast, *run_args)
+            gaps.append(abs(float(fast(*run_args).slope) - float(full[name](*run_args).slope)))
+        out["tiers_slope_gap_rad"] = max(gaps)
+        if max(gaps) > 1e-12:
+            raise AssertionError(f"the two tiers' max_slope differ by {max(gaps)} rad")
     print(f"{'measurement':34} {'seconds':>10}")
     for k, v in out.items():
         if k.endswith("_s"):
