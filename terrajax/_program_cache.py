@@ -29,7 +29,11 @@ stored (the case of a program whose source hash changed but whose HLO did
 not). Off
 unless the application turns it on (`set_program_cache`); the library never
 does. Files are written atomically (temporary file, then rename); one that
-cannot be read is compiled again and replaced.
+cannot be read is compiled again and replaced. The folder keeps to a size
+budget (`set_program_cache(max_bytes=)`): after each write the least
+recently used programs (a load refreshes a file's time) are deleted until
+it fits, so an edited or upgraded terrajax, whose keys all change, does not
+grow it without bound (the report's programs are ~28 MB per version).
 
 References:
     JAX documentation, "Ahead-of-time lowering and compilation" and
@@ -38,21 +42,18 @@ References:
 
 from __future__ import annotations
 
-import dataclasses
-import enum
 import hashlib
 import inspect
 import os
 import pickle
-import platform
 import sys
 import tempfile
 import threading
 from pathlib import Path
 
 import jax
-import jaxlib
-import numpy as np
+
+from ._program_key import Unkeyable, environment_key, leaf_type, plain, source_hash, tree_key
 
 __all__ = ["set_program_cache", "program_cache_dir", "ProgramCache"]
 
@@ -60,12 +61,15 @@ __all__ = ["set_program_cache", "program_cache_dir", "ProgramCache"]
 _DIR: list[Path | None] = [None]
 #: Programs of this process by key (every function's: the key names it).
 _MEMORY: dict[str, jax.stages.Compiled] = {}
-_SOURCE_HASHES: dict[str, str] = {}
-_ENVIRONMENT: list[str | None] = [None]
-_FORMAT = "terrajax-program-2"
+
+#: Default size budget of the folder, bytes (about 18 versions of the report's programs).
+DEFAULT_MAX_BYTES = 512 * 2**20
+_MAX_BYTES: list[int | None] = [DEFAULT_MAX_BYTES]
 
 
-def set_program_cache(path: str | os.PathLike | None) -> Path | None:
+def set_program_cache(
+    path: str | os.PathLike | None, *, max_bytes: int | None = DEFAULT_MAX_BYTES
+) -> Path | None:
     """Turns the on-disk cache of compiled entry points on (a folder) or off (None).
 
     Programs this process has already loaded or compiled are forgotten, so
@@ -74,107 +78,28 @@ def set_program_cache(path: str | os.PathLike | None) -> Path | None:
     Args:
         path: Folder for the cached programs (created when first written), or
             None to turn the cache off.
+        max_bytes: Size budget of the folder's programs, bytes: after each
+            write the least recently used ones are deleted until it fits
+            (the one just written is kept). None: no budget.
 
     Returns:
         The previous folder, or None.
+
+    Raises:
+        ValueError: `max_bytes` is negative.
     """
+    if max_bytes is not None and max_bytes < 0:
+        raise ValueError(f"max_bytes={max_bytes!r}: expected a size >= 0 bytes, or None")
     previous = _DIR[0]
     _MEMORY.clear()
     _DIR[0] = None if path is None else Path(path).expanduser()
+    _MAX_BYTES[0] = max_bytes
     return previous
 
 
 def program_cache_dir() -> Path | None:
     """The folder of the on-disk program cache, or None when it is off."""
     return _DIR[0]
-
-
-class _Unkeyable(Exception):
-    """A static argument whose value is not plain data: no stable key."""
-
-
-def _plain(x) -> str:
-    """A repr of plain data that is the same in every process, else _Unkeyable."""
-    if x is None or isinstance(x, (bool, int, str, enum.Enum)):
-        return repr(x)
-    if isinstance(x, float):
-        return float.hex(x)
-    if isinstance(x, (np.integer, np.floating, np.bool_)):
-        return f"{type(x).__name__}({x!r})"
-    if isinstance(x, tuple) and hasattr(x, "_fields"):  # NamedTuple
-        return f"{type(x).__qualname__}({','.join(_plain(v) for v in x)})"
-    if isinstance(x, (tuple, list)):
-        return f"{type(x).__name__}({','.join(_plain(v) for v in x)})"
-    if isinstance(x, dict):
-        return "dict(" + ",".join(f"{_plain(k)}:{_plain(v)}" for k, v in sorted(x.items())) + ")"
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        fields = (f"{f.name}={_plain(getattr(x, f.name))}" for f in dataclasses.fields(x))
-        return f"{type(x).__qualname__}({','.join(fields)})"
-    raise _Unkeyable(type(x).__name__)
-
-
-def _source_hash(package: str) -> str:
-    """sha256 of every .py file of an imported package (sorted by path)."""
-    if package not in _SOURCE_HASHES:
-        digest = hashlib.sha256()
-        module = sys.modules[package]
-        for root in getattr(module, "__path__", None) or [os.path.dirname(module.__file__)]:
-            for path in sorted(Path(root).rglob("*.py")):
-                digest.update(str(path.relative_to(root)).encode())
-                digest.update(path.read_bytes())
-        _SOURCE_HASHES[package] = digest.hexdigest()
-    return _SOURCE_HASHES[package]
-
-
-def _cpu_fingerprint() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            lines = [ln for ln in f if ln.startswith(("model name", "flags"))][:2]
-    except OSError:
-        lines = []
-    return platform.machine() + platform.processor() + "".join(lines)
-
-
-def _environment() -> str:
-    """Everything outside the call that the compiled program depends on."""
-    if _ENVIRONMENT[0] is None:
-        backend = jax.devices()[0].client
-        _ENVIRONMENT[0] = "|".join(
-            [
-                _FORMAT,
-                jax.__version__,
-                jaxlib.__version__,
-                sys.version.split()[0],
-                backend.platform,
-                backend.platform_version,
-                jax.devices()[0].device_kind,
-                hashlib.sha256(_cpu_fingerprint().encode()).hexdigest(),
-                np.__version__,
-                _source_hash("terrajax"),
-            ]
-        )
-    # float64 mode through its effect (it can be set per thread by jax.enable_x64).
-    x64 = jax.dtypes.canonicalize_dtype(np.float64)
-    flags = [os.environ.get(name, "") for name in ("XLA_FLAGS", "LIBTPU_INIT_ARGS")]
-    options = [repr(getattr(jax.config, name, None)) for name in _TRACE_OPTIONS]
-    return "|".join([_ENVIRONMENT[0], str(x64), *flags, *options])
-
-
-#: JAX settings that change a trace or its compilation (beside the float64 mode).
-_TRACE_OPTIONS = (
-    "jax_debug_nans",
-    "jax_debug_infs",
-    "jax_default_matmul_precision",
-    "jax_numpy_dtype_promotion",
-    "jax_numpy_rank_promotion",
-    "jax_explicit_x64_dtypes",
-    "jax_enable_checks",
-    "jax_threefry_partitionable",
-    "jax_default_prng_impl",
-    "jax_optimization_level",
-    "jax_memory_fitting_level",
-    "jax_use_shardy_partitioner",
-)
 
 
 def _native_kernels_ready() -> bool:
@@ -265,34 +190,6 @@ def _compile_past_jax_cache(lowered, options):
 _TOGGLE = threading.Lock()
 
 
-def _tree_key(tree) -> str:
-    """The pytree structure with each node's full type name and its data as plain data.
-
-    `str(treedef)` is not a key: it names classes without their module and
-    abbreviates long node data (numpy arrays) with "...".
-    """
-    data = tree.node_data()
-    if data is None:
-        return "*"
-    kind, aux = data
-    children = ",".join(_tree_key(c) for c in tree.children())
-    return f"{kind.__module__}.{kind.__qualname__}[{_plain(aux)}]({children})"
-
-
-def _leaf_type(x) -> str:
-    if isinstance(x, jax.Array):
-        devices = x.devices()
-        if len(devices) != 1:
-            raise _Unkeyable("sharded array")
-        weak = "w" if x.weak_type else ""
-        return f"{x.dtype}{x.shape}{weak}@{next(iter(devices))}{'c' if x.committed else ''}"
-    if isinstance(x, (bool, int, float, complex)):
-        return type(x).__name__  # weakly typed: its dtype follows the x64 mode
-    if isinstance(x, (np.ndarray, np.generic)):
-        return f"np.{x.dtype}{np.shape(x)}"
-    raise _Unkeyable(type(x).__name__)
-
-
 class ProgramCache:
     """The compiled programs of one jitted function, in memory and on disk.
 
@@ -344,12 +241,12 @@ class ProgramCache:
             self._name = "|".join(
                 [
                     f"{module.__name__}:{qualname}",
-                    _plain(self._options),
-                    _plain(jit_kwargs),
-                    _source_hash(module.__name__.split(".")[0]),
+                    plain(self._options),
+                    plain(jit_kwargs),
+                    source_hash(module.__name__.split(".")[0]),
                 ]
             )
-        except (_Unkeyable, OSError):
+        except (Unkeyable, OSError):
             self._name = None
 
     def __call__(self, args, kwargs):
@@ -375,10 +272,10 @@ class ProgramCache:
             leaves, tree = jax.tree_util.tree_flatten((dyn_args, dyn_kwargs))
             parts = [
                 self._name,
-                _environment(),
-                repr(sorted((n, _plain(v)) for n, v in static.items())),
-                _tree_key(tree),
-                ",".join(_leaf_type(x) for x in leaves),
+                environment_key(),
+                repr(sorted((n, plain(v)) for n, v in static.items())),
+                tree_key(tree),
+                ",".join(leaf_type(x) for x in leaves),
             ]
         except Exception:  # not keyable (or a call jit will reject): plain jit
             return NotImplemented
@@ -405,14 +302,20 @@ class ProgramCache:
 
         if not _native_kernels_ready():
             return None
+        path = self._path(key)
         try:
-            with open(self._path(key), "rb") as f:
+            with open(path, "rb") as f:
                 blob, in_tree, out_tree = pickle.load(f)
-            return serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
+            compiled = serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
         except FileNotFoundError:
             return None
         except Exception:  # unreadable or from an incompatible writer: compile again
             return None
+        try:
+            os.utime(path)  # recently used: the last to be pruned
+        except OSError:
+            pass
+        return compiled
 
     def _store(self, key: str, compiled) -> None:
         from jax.experimental import serialize_executable
@@ -437,3 +340,30 @@ class ProgramCache:
                 raise
         except Exception:  # a cache is an optimisation: the result stands without it
             return
+        _prune(_DIR[0], self._path(key), _MAX_BYTES[0])
+
+
+def _prune(folder: Path, keep: Path, budget: int | None) -> None:
+    """Deletes the least recently used programs of `folder` (not `keep`) until it fits `budget`."""
+    if budget is None:
+        return
+    entries = []
+    for path in folder.glob("*.program"):
+        try:
+            st = path.stat()
+        except OSError:  # deleted meanwhile (another process pruning)
+            continue
+        entries.append((st.st_mtime, st.st_size, path))
+    total = sum(size for _, size, _ in entries)
+    for _, size, path in sorted(entries):
+        if total <= budget:
+            break
+        if path == keep:
+            continue
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            pass
+        except OSError:
+            continue
+        total -= size

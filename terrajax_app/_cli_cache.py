@@ -6,7 +6,8 @@ persistent compilation cache: a second run loads the compiled executables
 instead of compiling them again. Beside it, in ``programs/``, terrajax's own
 cache of compiled entry points (`terrajax.set_program_cache`) lets a second
 run skip tracing and lowering as well, which JAX's cache cannot (its key is
-the lowered program). The library (`import terrajax`) never does either:
+the lowered program). Each cache keeps to `MAX_CACHE_BYTES`, least recently
+used entries deleted first. The library (`import terrajax`) never does either:
 process-wide configuration belongs to the application.
 
 Where (first that applies):
@@ -31,6 +32,7 @@ __all__ = [
     "ENV_NO_CACHE",
     "ENV_CACHE_DIR",
     "MIN_COMPILE_TIME_S",
+    "MAX_CACHE_BYTES",
     "PROGRAMS_SUBDIR",
     "default_cache_dir",
     "resolve_cache_dir",
@@ -49,10 +51,16 @@ MIN_COMPILE_TIME_S = 0.5
 #: inside the same folder: a second run loads them without tracing.
 PROGRAMS_SUBDIR = "programs"
 
+#: Size budget of each of the two caches, bytes: the least recently used
+#: entries are deleted beyond it. Every edit or upgrade of terrajax or JAX
+#: changes every key, and the report alone compiles ~28 MB of programs.
+MAX_CACHE_BYTES = 512 * 2**20
+
 _OPTIONS = (
     "jax_compilation_cache_dir",
     "jax_enable_compilation_cache",
     "jax_persistent_cache_min_compile_time_secs",
+    "jax_compilation_cache_max_size",
 )
 
 
@@ -132,7 +140,8 @@ def compilation_cache(no_cache: bool) -> Iterator[Path | None]:
             jax.config.update("jax_enable_compilation_cache", True)
             jax.config.update("jax_compilation_cache_dir", str(path))
             jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
-            tj.set_program_cache(path / PROGRAMS_SUBDIR)
+            jax.config.update("jax_compilation_cache_max_size", MAX_CACHE_BYTES)
+            tj.set_program_cache(path / PROGRAMS_SUBDIR, max_bytes=MAX_CACHE_BYTES)
         yield path
     finally:
         for name, value in saved.items():

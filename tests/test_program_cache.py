@@ -166,3 +166,41 @@ def test_a_program_from_jax_s_own_caches_is_never_stored_broken(tmp_path):
                     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     finally:
         tj.set_program_cache(previous)
+
+
+def test_the_folder_keeps_to_its_budget_least_recently_used_first(tmp_path):
+    """After each write the least recently used programs go until the folder fits;
+    a load counts as a use, and the program just written always stays."""
+    import os
+
+    folder = tmp_path / "programs"
+    previous = tj.set_program_cache(folder, max_bytes=None)
+
+    def written(n):
+        before = set(folder.glob("*.program")) if folder.exists() else set()
+        _scaled_sum(jnp.ones(n), 2.0)
+        (new,) = set(folder.glob("*.program")) - before
+        return new
+
+    try:
+        a, b = written(3), written(4)
+        os.utime(a, (1e9, 1e9))  # a used long ago, b after it
+        os.utime(b, (1.1e9, 1.1e9))
+        budget = int(2.5 * max(a.stat().st_size, b.stat().st_size))
+        tj.set_program_cache(folder, max_bytes=budget)
+        c = written(5)  # three programs do not fit: a, the oldest, goes
+        assert not a.exists() and b.exists() and c.exists()
+        os.utime(c, (1.2e9, 1.2e9))  # still in the past: a load must move b after it
+        jax.clear_caches()
+        tj.set_program_cache(folder, max_bytes=budget)  # forget loaded programs
+        np.testing.assert_allclose(_scaled_sum(jnp.ones(4), 2.0), 8 * np.sin(1.0), rtol=1e-15)
+        assert b.stat().st_mtime > c.stat().st_mtime  # the load refreshed b
+        d = written(6)
+        assert b.exists() and d.exists() and not c.exists()
+        tj.set_program_cache(folder, max_bytes=0)
+        e = written(7)  # over any budget on its own, and still kept
+        assert sorted(folder.glob("*.program")) == [e]
+        with pytest.raises(ValueError, match="max_bytes=-1"):
+            tj.set_program_cache(folder, max_bytes=-1)
+    finally:
+        tj.set_program_cache(previous)
