@@ -37,7 +37,7 @@ _VOLATILE = ("timings_s", "generated")
 
 # The command line with terrajax's program cache kept off (JAX's stays on).
 _WITHOUT_PROGRAMS = (
-    "import sys, terrajax; terrajax.set_program_cache = lambda path: None; "
+    "import sys, terrajax; terrajax.set_program_cache = lambda *a, **k: None; "
     "from terrajax_app.cli import main; sys.exit(main(sys.argv[1:]))"
 )
 

@@ -162,9 +162,12 @@ class _Jitted:
         return top(*args, **kwargs) if out is NotImplemented else out
 
     def __getattr__(self, name):  # lower, trace, eval_shape, _cache_size, ...
+        # Ahead-of-time use (`lower(...).compile()`) is not counted as calls: it
+        # gets the throughput tier, unless the mode pins the latency one.
         if self.__dict__.get("_top") is None:  # a copy made without __init__
             raise AttributeError(name)
-        return getattr(self._tier()[0], name)
+        fast = self._fast is not None and _mode[0] == "latency"
+        return getattr(self._fast[0] if fast else self._top, name)
 
 
 def jit(fun=None, *, latency_bound: bool = False, **kwargs):

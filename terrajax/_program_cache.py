@@ -55,7 +55,7 @@ import jax
 
 from ._program_key import Unkeyable, environment_key, leaf_type, plain, source_hash, tree_key
 
-__all__ = ["set_program_cache", "program_cache_dir", "ProgramCache"]
+__all__ = ["set_program_cache", "program_cache_dir", "program_cache_max_bytes", "ProgramCache"]
 
 #: The folder in use (None: off). Module state, set by the application.
 _DIR: list[Path | None] = [None]
@@ -100,6 +100,11 @@ def set_program_cache(
 def program_cache_dir() -> Path | None:
     """The folder of the on-disk program cache, or None when it is off."""
     return _DIR[0]
+
+
+def program_cache_max_bytes() -> int | None:
+    """The program cache's size budget, bytes (None: no budget); see `set_program_cache`."""
+    return _MAX_BYTES[0]
 
 
 def _native_kernels_ready() -> bool:
@@ -334,21 +339,29 @@ class ProgramCache:
             try:
                 with os.fdopen(fd, "wb") as f:
                     f.write(blob)
-                os.replace(tmp, self._path(key))
+                os.replace(tmp, folder / f"{key}.program")
             except BaseException:
                 os.unlink(tmp)
                 raise
         except Exception:  # a cache is an optimisation: the result stands without it
             return
-        _prune(_DIR[0], self._path(key), _MAX_BYTES[0])
+        try:
+            _prune(folder, folder / f"{key}.program", _MAX_BYTES[0])
+        except OSError:
+            return
 
 
 def _prune(folder: Path, keep: Path, budget: int | None) -> None:
-    """Deletes the least recently used programs of `folder` (not `keep`) until it fits `budget`."""
+    """Deletes the least recently used programs of `folder` (not `keep`) until it fits `budget`.
+
+    Other writers' temporary files (``.tmp-*``) are neither counted nor deleted.
+    """
     if budget is None:
         return
     entries = []
     for path in folder.glob("*.program"):
+        if path.name.startswith("."):
+            continue
         try:
             st = path.stat()
         except OSError:  # deleted meanwhile (another process pruning)

@@ -132,6 +132,7 @@ def compilation_cache(no_cache: bool) -> Iterator[Path | None]:
     import terrajax as tj
 
     saved_programs = tj.program_cache_dir()
+    saved_budget = tj.program_cache_max_bytes()
     try:
         if path is None:
             jax.config.update("jax_enable_compilation_cache", False)
@@ -146,4 +147,4 @@ def compilation_cache(no_cache: bool) -> Iterator[Path | None]:
     finally:
         for name, value in saved.items():
             jax.config.update(name, value)
-        tj.set_program_cache(saved_programs)
+        tj.set_program_cache(saved_programs, max_bytes=saved_budget)

@@ -39,16 +39,18 @@ CACHE_DIR = Path(
     os.environ.get("TERRAJAX_CACHE_DIR") or Path(__file__).resolve().parent.parent / ".jax_cache"
 ).resolve()
 
-#: XLA flags of the test processes (module docstring); benchmarks never use them.
+#: XLA flags of the test processes and those they start (module docstring).
 TEST_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=0")
 
 
 def with_test_xla_flags(flags: str = "") -> str:
-    """`flags` (an XLA_FLAGS value) with `TEST_XLA_FLAGS` added, unless turned off."""
+    """`flags` (an XLA_FLAGS value) with each of `TEST_XLA_FLAGS` it does not set, unless
+    turned off; a flag already there, whatever its value, is left as it is."""
     if os.environ.get("TERRAJAX_TEST_XLA_DEFAULTS") == "1":
         return flags
     have = flags.split()
-    return " ".join(have + [f for f in TEST_XLA_FLAGS if f not in have])
+    names = {f.split("=")[0] for f in have}
+    return " ".join(have + [f for f in TEST_XLA_FLAGS if f.split("=")[0] not in names])
 
 
 # Before JAX starts its backend (it reads XLA_FLAGS once, then); xdist workers

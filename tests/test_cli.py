@@ -252,20 +252,26 @@ def test_cache_location_rules(tmp_path):
 
 def test_cli_restores_the_callers_jax_configuration(tmp_path):
     import jax
+    import terrajax as tj
 
-    before = (
-        jax.config.jax_compilation_cache_dir,
-        jax.config.jax_enable_compilation_cache,
-        jax.config.jax_persistent_cache_min_compile_time_secs,
-    )
-    assert cli.main(["--no-cache", "sweep", "--soil", "nope", "--out", str(tmp_path)]) == 2
-    assert cli.main(["sweep", "--soil", "nope", "--out", str(tmp_path)]) == 2
-    after = (
-        jax.config.jax_compilation_cache_dir,
-        jax.config.jax_enable_compilation_cache,
-        jax.config.jax_persistent_cache_min_compile_time_secs,
-    )
-    assert after == before
+    def settings():
+        return (
+            jax.config.jax_compilation_cache_dir,
+            jax.config.jax_enable_compilation_cache,
+            jax.config.jax_persistent_cache_min_compile_time_secs,
+            jax.config.jax_compilation_cache_max_size,
+            tj.program_cache_dir(),
+            tj.program_cache_max_bytes(),
+        )
+
+    previous = tj.set_program_cache(tmp_path / "callers_programs", max_bytes=12345)
+    try:
+        before = settings()
+        assert cli.main(["--no-cache", "sweep", "--soil", "nope", "--out", str(tmp_path)]) == 2
+        assert cli.main(["sweep", "--soil", "nope", "--out", str(tmp_path)]) == 2
+        assert settings() == before
+    finally:
+        tj.set_program_cache(previous)
 
 
 def _sweep_process(out, env, *extra):

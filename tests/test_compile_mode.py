@@ -1,6 +1,9 @@
 """Latency-bound entry points: a fast-compiling tier for their first calls."""
 
-import math
+import json
+import os
+import subprocess
+import sys
 
 import jax.numpy as jnp
 import numpy as np
@@ -48,15 +51,34 @@ def test_auto_mode_runs_the_latency_tier_first_then_the_throughput_tier():
     assert tj.jit(_scaled_sine)._fast is None
 
 
-def test_max_slope_is_the_same_in_either_tier():
-    """The tiers compile one program differently (classic emitters, LLVM -O0),
-    not different arithmetic: the limits agree to rounding."""
-    soil = tj.soils.get("ishigami2006-regolith")
-    rover = tj.rovers.ishigami2006("B", "A")
-    out = {}
-    for mode in ("latency", "throughput"):
-        tj.set_compile_mode(mode)
-        res = tj.max_slope(soil, rover, 0.0)
-        out[mode] = (float(res.slope), str(res.limit))
-    assert out["latency"][1] == out["throughput"][1]
-    assert math.isclose(out["latency"][0], out["throughput"][0], rel_tol=1e-12)
+_BOTH_TIERS = """
+import json, sys, jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+import terrajax as tj
+soil = tj.soils.get("ishigami2006-regolith")
+wheel = tj.Wheel(0.09, 0.11)
+def forces(h, s, b):
+    f = tj.forces_at_sinkage(soil, wheel, h, s, b)
+    return jnp.stack([f.drawbar_pull, f.side_force, f.normal_force, f.torque])
+h = jnp.linspace(0.002, 0.03, 7)[:, None]
+s = jnp.linspace(-1.0, 1.0, 9)
+out = {}
+for mode in ("latency", "throughput"):
+    tj.set_compile_mode(mode)
+    out[mode] = np.asarray(tj.jit(forces, latency_bound=True)(h, s, 0.3))
+scale = np.max(np.abs(out["throughput"]))
+print(json.dumps(float(np.max(np.abs(out["latency"] - out["throughput"])) / scale)))
+"""
+
+
+def test_the_tiers_compute_the_same_forces_under_xla_defaults():
+    """The tiers compile one program differently (classic emitters, LLVM -O0), not
+    different arithmetic. Run in a process without the suite's own XLA_FLAGS
+    (conftest), which would make both tiers the same program."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    done = subprocess.run(
+        [sys.executable, "-c", _BOTH_TIERS], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    gap = json.loads(done.stdout.split()[-1])
+    assert 0.0 <= gap <= 1e-13, gap  # of the largest force: rounding, not a different model
