@@ -112,6 +112,10 @@ def max_slope(
     `status` names the failure; the slope is never a number the model
     cannot support.
 
+    Compilation: the first 16 top-level calls run a program compiled for
+    latency (about 2x faster to compile, 4-5x slower to run), later ones a
+    program compiled for speed; `terrajax.set_compile_mode` fixes either.
+
     Args:
         soil: `Soil`.
         rover: `Rover`.

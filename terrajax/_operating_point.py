@@ -418,7 +418,8 @@ def operating_point(
     omega (1 + eta y_i / max|y|)). Climbing straight up the yaw moment of a
     left-right symmetric rover is zero and eta = 0 (an asymmetric rover's
     moment is reported in `residual[..., 2]`). Derivatives come from the
-    implicit function theorem.
+    implicit function theorem. Like `max_slope`, the first 16 top-level calls
+    run a program compiled for latency (`terrajax.set_compile_mode`).
 
     Args:
         soil: `Soil`.
