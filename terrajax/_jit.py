@@ -20,7 +20,8 @@ Latency-bound entry points. The slope-limit and operating-point solvers run
 on a few states per call, so a first call is almost all compilation
 (`max_slope` climbing: 5.7 s to compile, 0.04 s to run). Declared with
 `jit(..., latency_bound=True)`, such an entry point compiles its first
-`LATENCY_CALLS` top-level calls with `LATENCY_OPTIONS` as well: XLA's
+`LATENCY_CALLS` top-level calls, where no array argument has more than
+`LATENCY_MAX_ELEMENTS` elements, with `LATENCY_OPTIONS` as well: XLA's
 classic loop emitters and LLVM at -O0. Measured on the 2-core CPU (a
 37-slope crossing `operating_point`): compile 9.5 -> 3.3 s, run 34 -> 158 ms,
 results equal to ~1e-16 relative (the same IEEE operations, less optimised
@@ -44,6 +45,7 @@ __all__ = [
     "COMPILER_OPTIONS",
     "LATENCY_OPTIONS",
     "LATENCY_CALLS",
+    "LATENCY_MAX_ELEMENTS",
     "set_compile_mode",
     "compile_mode",
 ]
@@ -71,6 +73,10 @@ LATENCY_OPTIONS: dict = (
 
 #: Top-level calls of a latency-bound entry point compiled for latency ("auto" mode).
 LATENCY_CALLS = 16
+#: ... and only while its largest array argument has at most this many elements:
+#: a large batch's run outweighs the longer compile (a 1e5-slope operating
+#: point would run ~4.6x longer at -O0).
+LATENCY_MAX_ELEMENTS = 4096
 
 _MODES = ("auto", "latency", "throughput")
 _mode = ["auto"]
@@ -81,8 +87,9 @@ def set_compile_mode(mode: str) -> str:
 
     Args:
         mode: "auto" (the default: the first `LATENCY_CALLS` top-level calls
-            of each entry point run a program compiled for latency, later
-            calls one compiled for throughput), "latency" or "throughput"
+            of each entry point run a program compiled for latency, unless
+            an array argument has more than `LATENCY_MAX_ELEMENTS` elements;
+            other calls one compiled for throughput), "latency" or "throughput"
             (always that tier). Other entry points always compile for
             throughput.
 
@@ -124,6 +131,12 @@ def _top_level_check():
 _is_top_level = _top_level_check()
 
 
+def _largest_array(args, kwargs) -> int:
+    """Elements of the largest array among the call's arguments (0 if none)."""
+    sizes = [int(getattr(x, "size", 1)) for x in jax.tree_util.tree_leaves((args, kwargs))]
+    return max(sizes, default=0)
+
+
 class _Jitted:
     """A top-level call compiles with `COMPILER_OPTIONS`; a traced one stages plainly.
 
@@ -144,11 +157,16 @@ class _Jitted:
         self._calls = 0
         functools.update_wrapper(self, fun)
 
-    def _tier(self):
-        """(jitted, program cache) the next top-level call uses."""
+    def _tier(self, args=(), kwargs=None):
+        """(jitted, program cache) a top-level call with these arguments uses."""
         mode = _mode[0]
         if self._fast is not None and (
-            mode == "latency" or (mode == "auto" and self._calls < LATENCY_CALLS)
+            mode == "latency"
+            or (
+                mode == "auto"
+                and self._calls < LATENCY_CALLS
+                and _largest_array(args, kwargs) <= LATENCY_MAX_ELEMENTS
+            )
         ):
             return self._fast
         return self._top, self._programs
@@ -156,7 +174,7 @@ class _Jitted:
     def __call__(self, *args, **kwargs):
         if not _is_top_level():
             return self._nested(*args, **kwargs)
-        top, programs = self._tier()
+        top, programs = self._tier(args, kwargs)
         self._calls += 1
         out = programs(args, kwargs)
         return top(*args, **kwargs) if out is NotImplemented else out

@@ -45,6 +45,10 @@ def test_auto_mode_runs_the_latency_tier_first_then_the_throughput_tier():
     assert fast._cache_size() == 1 and f._top._cache_size() == 0
     np.testing.assert_allclose(f(x), expected, rtol=1e-15)  # call LATENCY_CALLS + 1
     assert f._top._cache_size() == 1
+    # A large batch gets the throughput tier at once, whatever the count.
+    g = tj.jit(_scaled_sine, latency_bound=True)
+    big = jnp.zeros(_jit.LATENCY_MAX_ELEMENTS + 1)
+    assert g._tier((big,))[0] is g._top and g._tier((x,))[0] is g._fast[0]
     # "latency" pins the fast tier again; a plain entry point has no such tier.
     tj.set_compile_mode("latency")
     assert f._tier()[0] is fast
