@@ -53,6 +53,7 @@ from ._solvers import (
     default_tolerance,
     dense_newton,
     implicit_root,
+    known_value,
     worst_status,
 )
 
@@ -368,6 +369,10 @@ def attach_balance_derivative(soil, rover, slope, heading, nodes, sol: BalanceSo
     return x_out[..., 0], x_out[..., 1], x_out[..., 2]
 
 
+def _forces_of(soil, rover, loads, slip, slip_angle, yaw, *, nodes):
+    return rover_forces(soil, rover, loads, slip, slip_angle, nodes, yaw)
+
+
 def is_straight(rover, heading) -> bool:
     """Straight climbing (psi = 0, no steering) known at trace time?"""
     if not is_concrete(heading) or np.any(np.asarray(heading) != 0):
@@ -385,13 +390,25 @@ def unchecked_operating_point(soil, rover, slope, heading, s_max, nodes, straigh
     if straight:
         slip, steady = _straight_slip(soil, rover, slope, s_max, nodes)
         slip_angle = yaw = jnp.zeros_like(slip)
+        # The forces at the root (the bracketed search interpolates its root).
+        forces = rover_forces(soil, rover, loads, slip, slip_angle, nodes, yaw)
     else:
         sol = solve_balance(soil, rover, slope, heading, s_max, nodes, guess)
         slip, slip_angle, yaw = attach_balance_derivative(soil, rover, slope, heading, nodes, sol)
         steady = sol.converged & sol.within
-    # The forces again, with the derivative of the solution (the iteration's
-    # own forces carry none).
-    forces = rover_forces(soil, rover, loads, slip, slip_angle, nodes, yaw)
+        # The iteration's own forces at its last iterate (the returned one), with
+        # the derivative of the solution attached only when one is taken: no
+        # second copy of the kernel in a forward program (compile 9.5 -> 8.4 s).
+        forces = known_value(
+            functools.partial(_forces_of, nodes=nodes),
+            sol.forces,
+            soil,
+            rover,
+            loads,
+            slip,
+            slip_angle,
+            yaw,
+        )
     return compose_operating_point(
         rover, slope, heading, slip, slip_angle, loads, forces, steady, yaw
     )

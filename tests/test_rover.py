@@ -157,6 +157,26 @@ def test_operating_point_crossing_balances_gravity_and_yaw():
     assert np.all(np.asarray(op.yaw_differential)[:2] > 1e-3)
 
 
+def test_crossing_operating_point_forces_carry_the_implicit_derivative():
+    """Crossing, the operating point returns its Newton iteration's own forces at
+    the solution (`solvers.known_value`: no second evaluation in a forward
+    program); the derivative of those forces with respect to a soil parameter
+    (through the balance's implicit solution) matches central differences of
+    the solved forces (step 1e-4 relative)."""
+    rover = tj.rovers.ishigami2006("B", "A", steering=NO_STEER)
+    slopes = jnp.radians(jnp.array([10.0, 20.0]))
+
+    def torque(phi):
+        return tj.operating_point(SOIL.replace(phi=phi), rover, slopes, math.pi / 2).forces.torque
+
+    phi = SOIL.phi
+    _, d_torque = jax.jit(lambda p: jax.jvp(torque, (p,), (jnp.ones_like(p),)))(phi)
+    h = 1e-4 * phi
+    fd = (np.asarray(torque(phi + h)) - np.asarray(torque(phi - h))) / (2 * h)
+    assert np.all(np.abs(fd) > 0.01)  # the torques do depend on phi
+    np.testing.assert_allclose(np.asarray(d_torque), fd, rtol=2e-4)
+
+
 def test_front_steering_needs_a_large_yaw_differential():
     """Front wheels steered 15 deg: their side force turns the rover; the balance holds it
     with eta ~ 0.4 (checked from the wheel forces as above)."""

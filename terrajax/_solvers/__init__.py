@@ -21,6 +21,7 @@ from ._dense import NewtonResult as NewtonResult
 from ._dense import dense_newton as dense_newton
 from ._elementwise import safeguarded_secant as safeguarded_secant
 from ._implicit import implicit_root as implicit_root
+from ._implicit import known_value as known_value
 from ._implicit import zero_tangent as zero_tangent
 from ._lm import LM_REASONS as LM_REASONS
 from ._lm import LMSolution as LMSolution

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 
-__all__ = ["implicit_root", "zero_tangent"]
+__all__ = ["implicit_root", "known_value", "zero_tangent"]
 
 
 def zero_tangent(x):
@@ -90,3 +90,37 @@ def _implicit_jvp(residual, elementwise, primals, tangents):
     ok = jnp.abs(jnp.linalg.det(jac)) > 1e-300
     sol = jnp.linalg.solve(jnp.where(ok[..., None, None], jac, eye), rhs[..., None])[..., 0]
     return root, jnp.where(ok[..., None], -sol, 0.0)
+
+
+def known_value(fn, value, *args):
+    """fn(*args), whose value is already known (`value`): fn is traced only for derivatives.
+
+    A solver's last iteration has evaluated the function at the solution, but
+    without derivatives (its inputs were `stop_gradient`-ed); evaluating it
+    again to attach them would put a second copy of fn in every compiled
+    program. Here the value is returned as it is, and differentiating gives
+    the JVP of fn at `args` (linear in the tangents, so `grad` transposes it).
+
+    Args:
+        fn: (*args) -> pytree like `value`. It must not close over traced
+            values (pass them in `args`).
+        value: fn(*args), computed elsewhere (its own derivative is ignored).
+        *args: fn's arguments, differentiated through.
+
+    Returns:
+        `value`, with the derivative of fn(*args) attached.
+    """
+    return _known(fn, jax.lax.stop_gradient(value), args)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _known(fn, value, args):
+    del fn, args
+    return value
+
+
+@_known.defjvp
+def _known_jvp(fn, primals, tangents):
+    value, args = primals
+    _, dout = jax.jvp(lambda a: fn(*a), (args,), (tangents[1],))
+    return value, dout
