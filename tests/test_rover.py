@@ -159,7 +159,7 @@ def test_operating_point_crossing_balances_gravity_and_yaw():
 
 def test_crossing_operating_point_forces_carry_the_implicit_derivative():
     """Crossing, the operating point returns its Newton iteration's own forces at
-    the solution (`solvers.known_value`: no second evaluation in a forward
+    the solution (`known_value` in terrajax._solvers: no second evaluation in a forward
     program); the derivative of those forces with respect to a soil parameter
     (through the balance's implicit solution) matches central differences of
     the solved forces (step 1e-4 relative)."""
