@@ -136,7 +136,7 @@ def _required_torque(soil, rover, slope, s_max, nodes):
     return jnp.max(op.torques, -1), op.status
 
 
-_required_torque_jit = jit(_required_torque, static_argnames=("nodes",))
+_required_torque_jit = jit(_required_torque, latency_bound=True, static_argnames=("nodes",))
 
 
 def required_torque(soil: Soil, rover: Rover, slope=None, *, s_max=1.0, nodes: int = DEFAULT_NODES):

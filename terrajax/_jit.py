@@ -83,7 +83,7 @@ _mode = ["auto"]
 
 
 def set_compile_mode(mode: str) -> str:
-    """How latency-bound entry points (`max_slope`, `operating_point`) compile.
+    """How latency-bound entry points (`max_slope`, `operating_point`, `required_torque`) compile.
 
     Args:
         mode: "auto" (the default: the first `LATENCY_CALLS` top-level calls
