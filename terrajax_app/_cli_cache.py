@@ -34,6 +34,7 @@ __all__ = [
     "MIN_COMPILE_TIME_S",
     "MAX_CACHE_BYTES",
     "PROGRAMS_SUBDIR",
+    "add_missing_access_times",
     "default_cache_dir",
     "resolve_cache_dir",
     "compilation_cache",
@@ -73,6 +74,32 @@ def default_cache_dir(env: Mapping[str, str] = os.environ) -> Path:
     base = env.get("XDG_CACHE_HOME", "")
     root = Path(base) if base and os.path.isabs(base) else Path.home() / ".cache"
     return root / "terrajax"
+
+
+def add_missing_access_times(path: Path) -> int:
+    """Give every JAX cache entry in `path` the access-time file its size budget needs.
+
+    With a budget (`jax_compilation_cache_max_size`), JAX's cache reads a
+    ``<key>-atime`` file beside every ``<key>-cache`` entry before each write,
+    and a missing one makes every write fail (a warning, nothing stored).
+    Entries written without a budget (by terrajax before its command line
+    set one, or by another program sharing the folder) have none: each gets its
+    file's modification time, so it is evicted in the order it was written.
+    Never raises: a cache is an optimisation.
+
+    Returns:
+        How many access-time files were written.
+    """
+    written = 0
+    try:
+        for entry in path.glob("*-cache"):
+            atime = entry.with_name(entry.name[: -len("-cache")] + "-atime")
+            if not atime.exists():
+                atime.write_bytes(entry.stat().st_mtime_ns.to_bytes(8, "little"))
+                written += 1
+    except OSError:
+        pass
+    return written
 
 
 def _truthy(value: str | None) -> bool:
@@ -129,6 +156,8 @@ def compilation_cache(no_cache: bool) -> Iterator[Path | None]:
                 file=sys.stderr,
             )
             path = None
+    if path is not None:
+        add_missing_access_times(path)
     import terrajax as tj
 
     saved_programs = tj.program_cache_dir()

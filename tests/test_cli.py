@@ -301,9 +301,16 @@ def _sweep_process(out, env, *extra):
 def test_second_process_reads_the_cache_and_gives_the_same_numbers(tmp_path, cache_env):
     cache = tmp_path / "cache"
     env = dict(cache_env, TERRAJAX_CACHE_DIR=str(cache))
+    # An entry written without a size budget (no access-time file): with one,
+    # JAX's cache refused every later write until the command line gave it one.
+    cache.mkdir()
+    (cache / "jit_old-0123-cache").write_bytes(b"an older entry")
     first = _sweep_process(tmp_path / "a", env)
+    assert (cache / "jit_old-0123-atime").read_bytes() == (
+        cache / "jit_old-0123-cache"
+    ).stat().st_mtime_ns.to_bytes(8, "little")
     entries = {p.name: p.stat().st_mtime_ns for p in cache.iterdir()}
-    assert entries, "the first run wrote nothing to the cache"
+    assert len(list(cache.glob("*-cache"))) > 1, "JAX's cache wrote nothing"
     # terrajax's program cache (the compiled entry points, loaded without tracing).
     assert any((cache / "programs").glob("*.program"))
     second = _sweep_process(tmp_path / "b", env)
