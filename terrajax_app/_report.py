@@ -10,8 +10,10 @@ limit to every fitted soil parameter (exact gradients through the implicit
 solves) and the slope-limit uncertainty propagated from the fit covariance.
 
 The slope limits, sensitivities and figure curves beside the paper's values
-are `terrajax_app._report_limits`'s. Everything runs in this process, one
-step after another, each step printed with its time.
+are `terrajax_app._report_limits`'s. Everything runs in this process, each
+step printed with its time; the figure curves' operating points and the map
+need only the fitted soil, so a second thread computes them while the sweep
+and the slope limits run (their steps then print the wait and the work).
 `terrajax_app._report_render` turns the results into the files; they are
 staged beside `out_dir` and swapped in as one set (`terrajax_app._outdir`),
 so a failure or a kill leaves `out_dir` as it was.
@@ -22,6 +24,8 @@ from __future__ import annotations
 import sys
 import time
 import warnings
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -40,6 +44,7 @@ from ._report_limits import (
     climbing_limits,
     crossing_limits,
     figure_curves,
+    figure_operating_points,
     finite_or_none,
     sensitivities,
 )
@@ -113,6 +118,36 @@ def _fit(logs, initial, steps, force):
             + ". No report written (--force reports on it anyway)"
         )
     return result, problems
+
+
+def _traversability_map(soil, rover):
+    import terrajax as tj
+
+    tmap = tj.traversability_map(soil, rover, np.radians(SLOPES_DEG), np.radians(HEADINGS_DEG))
+    return tj.TraversabilityMap(*(np.asarray(x) for x in tmap))
+
+
+@contextmanager
+def _alongside():
+    """submit(fn, *args) -> a future of (fn(*args), seconds), run on one worker thread.
+
+    The worker computes in float64 as the caller does (JAX's x64 switch is
+    per thread). On the way out, work not started is cancelled and running
+    work is waited for, so an error in the caller's steps leaves no thread
+    behind.
+    """
+
+    def timed(fn, *args):
+        t0 = time.perf_counter()
+        with jax.enable_x64(True):
+            out = fn(*args)
+        return out, time.perf_counter() - t0
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="terrajax-report")
+    try:
+        yield lambda fn, *args: pool.submit(timed, fn, *args)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _canonical(soil):
@@ -221,30 +256,43 @@ def compute_report(
             steps.step_skipped("no fit")
         fitted = _canonical(fit.soil if fit is not None else given_soil)
 
-        with steps.step("sweeping the fitted model (Fig. 5)"):
-            sweep = _sweep(fit, fitted, log_list[0] if log_list else None)
-        with steps.step(
-            "slope limits climbing and crossing, Earth and Moon",
-            total=2 * (len(PAPER_TABLE2) + len(STEERING)),
-        ) as tick:
-            climbing, crossing = [], []
-            for name, g in (("earth", tj.EARTH), ("moon", tj.MOON)):
-                rows, gradients = climbing_limits(fitted, name, g, tick)
-                climbing += rows
-                crossing += crossing_limits(fitted, name, g, tick)
-                if name == "earth":
-                    earth_gradients = gradients
-        with steps.step(
-            "figure curves (Figs. 6/7, 8, 11 analogues)", total=2 + len(STEERING)
-        ) as tick:
-            figures = figure_curves(fitted, climbing, crossing, tick)
-        with steps.step(
-            f"traversability map, {len(SLOPES_DEG)} slopes x {len(HEADINGS_DEG)} headings"
-        ):
-            tmap = tj.traversability_map(
-                fitted, map_rover, np.radians(SLOPES_DEG), np.radians(HEADINGS_DEG)
-            )
-            tmap = tj.TraversabilityMap(*(np.asarray(x) for x in tmap))
+        # The figure curves' operating points and the map need the fitted soil
+        # only: a second thread computes them while this one sweeps and solves
+        # the slope limits. XLA compiles and runs without holding the GIL, so
+        # two compilations use both cores (most of a first run is compilation).
+        with _alongside() as alongside:
+            points_job = alongside(figure_operating_points, fitted)
+            map_job = alongside(_traversability_map, fitted, map_rover)
+            began = steps.k + 1
+            with steps.step("sweeping the fitted model (Fig. 5)"):
+                sweep = _sweep(fit, fitted, log_list[0] if log_list else None)
+            with steps.step(
+                "slope limits climbing and crossing, Earth and Moon",
+                total=2 * (len(PAPER_TABLE2) + len(STEERING)),
+            ) as tick:
+                climbing, crossing = [], []
+                for name, g in (("earth", tj.EARTH), ("moon", tj.MOON)):
+                    rows, gradients = climbing_limits(fitted, name, g, tick)
+                    climbing += rows
+                    crossing += crossing_limits(fitted, name, g, tick)
+                    if name == "earth":
+                        earth_gradients = gradients
+            alongside_s = {}
+
+            def collect(job, label, tick):
+                out, alongside_s[label] = job.result()
+                tick.done(
+                    f"{label}: computed alongside steps {began}-{steps.k - 1} "
+                    f"in {alongside_s[label]:.1f} s"
+                )
+                return out
+
+            label = "figure curves (Figs. 6/7, 8, 11 analogues)"
+            with steps.step(label) as tick:
+                figures = figure_curves(collect(points_job, label, tick), climbing, crossing)
+            label = f"traversability map, {len(SLOPES_DEG)} slopes x {len(HEADINGS_DEG)} headings"
+            with steps.step(label) as tick:
+                tmap = collect(map_job, label, tick)
         with steps.step(
             "sensitivities and propagated uncertainty",
             total=len(PAPER_TABLE2) if fit is not None else None,
@@ -255,6 +303,7 @@ def compute_report(
     results["sweep"] = sweep
     results["figures"] = figures
     results["fit_problems"] = problems
+    results["alongside_s"] = {k: round(v, 3) for k, v in alongside_s.items()}
     results["map"]["rover"] = str(rover) if rover is not None else "ishigami2006 Motor-B Config-A"
     return results
 

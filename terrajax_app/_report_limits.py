@@ -33,6 +33,7 @@ __all__ = [
     "climbing_limits",
     "crossing_limits",
     "figure_curves",
+    "figure_operating_points",
     "finite_or_none",
     "sensitivities",
 ]
@@ -168,7 +169,44 @@ def _nan_where(values, keep):
     return np.where(keep, values, np.nan)
 
 
-def figure_curves(soil, climbing, crossing, tick):
+def figure_operating_points(soil):
+    """The operating points behind the figure curves, Earth (their slow part).
+
+    They need the soil only, not the limits, so the report computes them
+    alongside the slope limits. Climbing (heading 0): Config-A and Config-B
+    with Motor-B, and the wheel forces of Config-A at s = 1. Crossing
+    (heading 90 deg, Motor-B, Config-A): each steering case. Every array is
+    NumPy (the work is done when this returns).
+    """
+    import terrajax as tj
+
+    slopes = np.radians(FIGURE_SLOPES_DEG)
+    concrete = lambda tree: jax.tree_util.tree_map(np.asarray, tree)  # noqa: E731
+    climb = {
+        config: concrete(tj.operating_point(soil, tj.rovers.ishigami2006("B", config), slopes, 0.0))
+        for config in "AB"
+    }
+    rover = tj.rovers.ishigami2006("B", "A")
+    loads = np.asarray(tj.wheel_loads(rover, slopes, 0.0))
+    pull = tj.wheel_forces(
+        soil, rover.wheel, loads, np.ones_like(loads), np.zeros_like(loads), throw=False
+    )
+    cross = {}
+    for label, steer_deg in STEERING.items():
+        steered = tj.rovers.ishigami2006("B", "A", steering=jnp.radians(jnp.array(steer_deg)))
+        cross[label] = concrete(tj.operating_point(soil, steered, slopes, math.pi / 2))
+    first = cross[next(iter(STEERING))]  # Fig. 8 (b): the first case (no steering)
+    ratio = tj.soil_failure_ratio(soil, rover, first.forces, first.loads, slopes, math.pi / 2)
+    return dict(
+        climbing=climb,
+        pull=concrete(pull),
+        weight=float(rover.mass * rover.gravity),
+        crossing=cross,
+        soil_ratio=np.asarray(ratio),
+    )
+
+
+def figure_curves(points, climbing, crossing):
     """Curves of the paper's Figs. 6/7, 8 and 11 analogues, Earth.
 
     Climbing (heading 0): per-wheel resistance torque and steady slip against
@@ -177,43 +215,34 @@ def figure_curves(soil, climbing, crossing, tick):
     sum F_x at s = 1. Crossing (heading 90 deg, Motor-B, Config-A): for each
     steering case the steady body slip angle, |sum F| at the steady state and
     the soil-failure ratio. Where no steady state exists the curves are NaN.
-    """
-    import terrajax as tj
 
+    Args:
+        points: From `figure_operating_points`.
+        climbing, crossing: The limit rows (`climbing_limits`,
+            `crossing_limits`): the curves' limit lines.
+    """
     slopes = np.radians(FIGURE_SLOPES_DEG)
     torque = {}
-    for config in "AB":
-        rover = tj.rovers.ishigami2006("B", config)
-        op = tj.operating_point(soil, rover, slopes, 0.0)
-        steady = np.asarray(op.status) == 0
+    for config, op in points["climbing"].items():
+        steady = op.status == 0
         torque[f"Config-{config}"] = dict(
             slopes_deg=FIGURE_SLOPES_DEG,
             torques_nm=_nan_where(op.torques, steady).round(5),
             slip=_nan_where(op.slip, steady).round(6),
         )
-        tick.advance()
-    rover = tj.rovers.ishigami2006("B", "A")
-    weight = float(rover.mass * rover.gravity)
-    loads = np.asarray(tj.wheel_loads(rover, slopes, 0.0))
-    pull = tj.wheel_forces(
-        soil, rover.wheel, loads, np.ones_like(loads), np.zeros_like(loads), throw=False
-    )
+    weight, pull = points["weight"], points["pull"]
     earth = {(r["motor"], r["config"]): r for r in climbing if r["gravity"] == "earth"}
     climb = dict(
         slopes_deg=FIGURE_SLOPES_DEG,
         load_n=(weight * np.sin(slopes)).round(4),
-        traction_n=_nan_where(
-            np.asarray(pull.drawbar_pull).sum(-1), np.asarray(pull.status).max(-1) == 0
-        ).round(4),
+        traction_n=_nan_where(pull.drawbar_pull.sum(-1), pull.status.max(-1) == 0).round(4),
         limit_deg=earth[("B", "A")]["slope_deg"],
         limit=earth[("B", "A")]["limit"],
     )
     cross_rows = {r["steering"]: r for r in crossing if r["gravity"] == "earth"}
     drift, cross = {}, None
-    for label, steer_deg in STEERING.items():
-        rover = tj.rovers.ishigami2006("B", "A", steering=jnp.radians(jnp.array(steer_deg)))
-        op = tj.operating_point(soil, rover, slopes, math.pi / 2)
-        steady = np.asarray(op.status) == 0
+    for label, op in points["crossing"].items():
+        steady = op.status == 0
         row = cross_rows[label]
         drift[label] = dict(
             slopes_deg=FIGURE_SLOPES_DEG,
@@ -223,22 +252,20 @@ def figure_curves(soil, climbing, crossing, tick):
         )
         if cross is None:  # Fig. 8 (b): the first case (no steering)
             need = np.sin(slopes)[:, None] * np.array([0.0, 1.0])
-            residual = np.asarray(op.residual)[:, :2]
+            residual = op.residual[:, :2]
             traction = (residual + need) * weight
             # Within the bulldozing dead band (beta_v = 0) the balance holds as a static
             # reaction that is not in the wheel forces: no traction value to draw there.
             steady = steady & np.all(np.abs(residual) < 1e-6, -1)
-            ratio = tj.soil_failure_ratio(soil, rover, op.forces, op.loads, slopes, math.pi / 2)
             cross = dict(
                 slopes_deg=FIGURE_SLOPES_DEG,
                 load_n=(weight * np.sin(slopes)).round(4),
                 traction_n=_nan_where(np.hypot(*traction.T), steady).round(4),
-                soil_ratio=_nan_where(ratio, steady).round(5),
+                soil_ratio=_nan_where(points["soil_ratio"], steady).round(5),
                 limit_deg=row["slope_deg"],
                 limit=row["limit"],
                 steering=label,
             )
-        tick.advance()
     return dict(torque=torque, traction=dict(climbing=climb, crossing=cross), drift=drift)
 
 
