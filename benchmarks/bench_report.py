@@ -32,7 +32,7 @@ from pathlib import Path
 
 from ._common import ROOT
 
-_VOLATILE = ("timings_s", "generated")
+_VOLATILE = ("timings_s", "alongside_s", "generated")
 
 
 # The command line with terrajax's program cache kept off (JAX's stays on).
