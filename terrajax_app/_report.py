@@ -29,6 +29,7 @@ from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 from typing import Any
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -219,7 +220,13 @@ def _sweep(fit, fitted, ref_log):
 
 
 def compute_report(
-    logs=None, soil=None, rover=None, *, steps: Steps, force: bool = False
+    logs=None,
+    soil=None,
+    rover=None,
+    *,
+    steps: Steps,
+    force: bool = False,
+    on_curves: Callable[[dict[str, Any]], Any] | None = None,
 ) -> dict[str, Any]:
     """Run the whole pipeline in this process; return the results dictionary.
 
@@ -231,6 +238,10 @@ def compute_report(
             Motor-B, Config-A).
         steps: Where each step is announced and timed.
         force: Report on a fit that `terrajax_app._cli_fit.fit_problems` rejects.
+        on_curves: Called on this thread with ``{"sweep", "figures"}`` as soon
+            as those are computed, while the map may still be computing on the
+            second thread (`run_report` draws their figures then); its time is
+            in the map step's.
 
     Returns:
         The results (JSON-ready apart from NumPy arrays and non-finite
@@ -292,6 +303,8 @@ def compute_report(
                 figures = figure_curves(collect(points_job, label, tick), climbing, crossing)
             label = f"traversability map, {len(SLOPES_DEG)} slopes x {len(HEADINGS_DEG)} headings"
             with steps.step(label) as tick:
+                if on_curves is not None:  # meanwhile, in this step's time
+                    on_curves({"sweep": sweep, "figures": figures})
                 tmap = collect(map_job, label, tick)
         with steps.step(
             "sensitivities and propagated uncertainty",
@@ -326,16 +339,23 @@ def run_report(
         ReportError, FitRejected: As `compute_report` (nothing is written).
         terrajax_app._outdir.OutputError: `out_dir` cannot be written.
     """
-    from ._report_render import render
+    from ._report_render import render, render_figures
 
     with StagedOutput(out_dir) as stage:
         if rover is not None:
             _load_rover(rover)  # a bad rover fails now, not after the fit
         steps = Steps(8, quiet=quiet)  # seven compute steps, then writing
-        results = compute_report(logs, soil, rover, steps=steps, force=force)
+        written = []
+
+        def draw_curves(partial):
+            # While the map computes on the second thread: these figures'
+            # matplotlib time (most of the writing) overlaps with it.
+            written.extend(render_figures(partial, stage.path, ("fig5", "fig6", "fig8", "fig11")))
+
+        results = compute_report(logs, soil, rover, steps=steps, force=force, on_curves=draw_curves)
         with steps.step("writing report.html, report.md, results.json and the figures"):
             results["timings_s"] = {label: round(t, 3) for label, t in steps.timings}
-            results = render(results, stage.path)
+            results = render(results, stage.path, written=written)
     print(
         f"wrote {stage.out}/report.html, report.md, results.json and the figures (PNG) "
         f"({time.perf_counter() - steps.t0:.1f} s in all)"

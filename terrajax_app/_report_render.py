@@ -18,24 +18,75 @@ import numpy as np
 
 from ._cli_common import json_safe, write_json
 
-__all__ = ["render"]
+__all__ = ["FIGURES", "render", "render_figures"]
 
 
-def render(results: dict[str, Any], folder: Path) -> dict[str, Any]:
+def render(results: dict[str, Any], folder: Path, *, written=()) -> dict[str, Any]:
     """Write fig5.png, map.png (and, with `results["figures"]`, fig6.png, fig8.png and
     fig11.png), results.json, report.md and report.html into `folder`.
 
     Args:
         results: From `compute_report` (NumPy arrays allowed).
         folder: An existing (staging) folder.
+        written: Figures (`FIGURES` names) already written there from these
+            results (`render_figures`), not drawn again.
 
     Returns:
         The results as written to results.json (plain, strict-JSON values).
     """
+    folder = Path(folder)
+    render_figures(results, folder, [name for name in FIGURES if name not in written])
+    plain = json_safe(results)
+    write_json(folder / "results.json", plain)
+    md = _markdown(plain)
+    (folder / "report.md").write_text(md)
+    (folder / "report.html").write_text(_html(md, folder))
+    return plain
+
+
+#: The report's figures, in the order `render` draws them.
+FIGURES = ("fig5", "map", "fig6", "fig8", "fig11")
+
+
+def render_figures(results: dict[str, Any], folder: Path, names=FIGURES) -> list[str]:
+    """Write the figures `names` (of `FIGURES`) whose data `results` holds.
+
+    fig5 needs `results["sweep"]`, map `results["map"]`, fig6, fig8 and fig11
+    `results["figures"]`; a figure without its data is skipped.
+
+    Returns:
+        The names written.
+    """
     from . import _plots
 
     folder = Path(folder)
-    sw = results["sweep"]
+    done = []
+    for name in names:
+        if name == "fig5" and results.get("sweep") is not None:
+            _fig5(_plots, results["sweep"], folder)
+        elif name == "map" and results.get("map") is not None:
+            m = results["map"]
+            max_slope = [
+                math.nan if v is None else v for v in json_safe(m["max_slope_per_heading_deg"])
+            ]
+            _plots.map_figure(
+                m["limit_code"],
+                m["slopes_deg"],
+                m["headings_deg"],
+                max_slope,
+                folder / "map.png",
+                title=f"binding criterion per slope × heading ({m.get('rover', '')})",
+                limits=m["limits"],
+            )
+        elif name in ("fig6", "fig8", "fig11") and results.get("figures"):
+            _curve_figure(_plots, name, json_safe(results["figures"]), folder)
+        else:
+            continue
+        done.append(name)
+    return done
+
+
+def _fig5(plots, sw, folder: Path) -> None:
     # fig5 draws a `terrajax.Sweep`; rebuild its fields from the stored arrays.
     sweep = SimpleNamespace(
         coords={
@@ -49,49 +100,35 @@ def render(results: dict[str, Any], folder: Path) -> dict[str, Any]:
     rows = (
         None if sw.get("rows") is None else {k: np.asarray(v, float) for k, v in sw["rows"].items()}
     )
-    _plots.fig5(
+    plots.fig5(
         sweep,
         folder / "fig5.png",
         data=rows,
         title=f"fitted model (lines) and the log's rows (markers) at W = {sw['load_n']:.1f} N",
     )
-    m = results["map"]
-    max_slope = [math.nan if v is None else v for v in json_safe(m["max_slope_per_heading_deg"])]
-    _plots.map_figure(
-        m["limit_code"],
-        m["slopes_deg"],
-        m["headings_deg"],
-        max_slope,
-        folder / "map.png",
-        title=f"binding criterion per slope × heading ({m.get('rover', '')})",
-        limits=m["limits"],
-    )
-    figures = results.get("figures")
-    if figures:
-        plain_figures = json_safe(figures)
-        _plots.fig6_torques(
-            plain_figures["torque"],
+
+
+def _curve_figure(plots, name: str, figures: dict[str, Any], folder: Path) -> None:
+    if name == "fig6":
+        plots.fig6_torques(
+            figures["torque"],
             folder / "fig6.png",
             title="resistance torque of each wheel climbing (Figs. 6/7 analogue)",
         )
-        tr = plain_figures["traction"]
-        _plots.fig8_traction(
+    elif name == "fig8":
+        tr = figures["traction"]
+        plots.fig8_traction(
             tr["climbing"],
             tr["crossing"],
             folder / "fig8.png",
             title="traction load and traction (Fig. 8 analogue), Motor-B, Config-A",
         )
-        _plots.fig11_drift(
-            plain_figures["drift"],
+    else:
+        plots.fig11_drift(
+            figures["drift"],
             folder / "fig11.png",
             title="steady body slip angle crossing, Motor-B (Fig. 11 analogue)",
         )
-    plain = json_safe(results)
-    write_json(folder / "results.json", plain)
-    md = _markdown(plain)
-    (folder / "report.md").write_text(md)
-    (folder / "report.html").write_text(_html(md, folder))
-    return plain
 
 
 def _n(value, spec: str, suffix: str = "") -> str:
