@@ -163,9 +163,9 @@ def _operating_point(quick: bool, budget_s: float) -> dict:
 
     import terrajax as tj
 
-    # The operating point's own residual: in `_operating_point.__all__` but not
+    # The operating point's own residual: in `_force_balance.__all__` but not
     # re-exported by `terrajax`, so it is imported from its module.
-    from terrajax._operating_point import balance_residual
+    from terrajax._force_balance import balance_residual
 
     soil = tj.soils.get("ishigami2006-regolith")
     rover = tj.rovers.ishigami2006("B", "A")

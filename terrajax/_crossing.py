@@ -22,12 +22,8 @@ import jax.numpy as jnp
 
 from ._bearing import soil_failure_ratio
 from ._force_balance import balance_of, kernel_status, rover_forces
-from ._operating_point import (
-    compose_operating_point,
-    default_guess,
-    placeholder_balance,
-    solve_balance,
-)
+from ._balance_newton import default_guess, placeholder_balance, solve_balance
+from ._operating_point import compose_operating_point
 from ._results import RESULTS
 from ._rover import tipover_slope, wheel_loads
 from ._slope_result import (

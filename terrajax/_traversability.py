@@ -24,7 +24,7 @@ from ._contact import DEFAULT_NODES
 from ._jit import jit
 from ._limits import FAILED, LIMITS, NONE, TRAFFICABILITY, classify_limit
 from ._force_balance import kernel_status
-from ._operating_point import default_guess, placeholder_balance, solve_balance
+from ._balance_newton import default_guess, placeholder_balance, solve_balance
 from ._params import Soil
 from ._results import RESULTS
 from ._rover import Rover, wheel_loads

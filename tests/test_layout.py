@@ -50,7 +50,7 @@ WHITE_BOX = {
     ("benchmarks/bench_limits.py", "terrajax._design"): "times the solver stage alone",
     ("benchmarks/bench_limits.py", "terrajax._traversability"): "times the solver stage alone",
     ("benchmarks/bench_limits.py", "terrajax._limits"): "the layout before the split",
-    ("benchmarks/bench_solvers.py", "terrajax._operating_point"): "the operating point's own "
+    ("benchmarks/bench_solvers.py", "terrajax._force_balance"): "the operating point's own "
     "residual (balance_residual, not re-exported), handed to optimistix",
 }
 
