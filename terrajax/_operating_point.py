@@ -16,7 +16,7 @@ downhill wheels carry more load and pull harder at the same slip, which
 turns the rover uphill. The rover holds its heading with a differential
 wheel-speed command (each wheel has its own motor, as on the paper's test
 bed): omega_i = omega (1 + eta y_i / max|y|), eta the yaw differential.
-Where no |eta| < `ETA_MAX` with every wheel's slip <= s_max balances the
+Where no |eta| < `_balance_newton.ETA_MAX` with every wheel's slip <= s_max balances the
 moment, no steady straight traverse exists (`no_steady_state`).
 
 References:
@@ -84,7 +84,7 @@ class OperatingPoint(NamedTuple):
             and yaw moment / (m g max|y|), (..., 3).
         status: `RESULTS` code, the worst of the parts (see `worst_status`):
             successful, no_steady_state (no slip <= s_max, body slip angle
-            <= BETA_MAX and yaw differential < ETA_MAX balances gravity and
+            <= BETA_MAX and yaw differential < ETA_MAX (`_balance_newton`) balances gravity and
             the yaw moment: no steady straight traverse),
             tipover (some N_i <= 0), or a wheel's sinkage-solve failure
             (load_exceeds_capacity: the soil cannot carry that wheel's load).

@@ -43,7 +43,7 @@ class Limit(enum.IntEnum):
 
     mobility: some wheel's resistance torque reaches its motor's limit.
     trafficability: no steady state with slip <= s_max (and body slip angle
-        <= `BETA_MAX`) balances the slope-parallel weight; also where the
+        <= `_balance_newton.BETA_MAX`) balances the slope-parallel weight; also where the
         soil cannot carry a wheel (the status then says why).
     tipover: some wheel load reaches zero.
     none: no criterion reached (traversable).

@@ -92,13 +92,17 @@ def add_missing_access_times(path: Path) -> int:
     """
     written = 0
     try:
-        for entry in path.glob("*-cache"):
-            atime = entry.with_name(entry.name[: -len("-cache")] + "-atime")
+        entries = list(path.glob("*-cache"))
+    except OSError:
+        return 0
+    for entry in entries:
+        atime = entry.with_name(entry.name[: -len("-cache")] + "-atime")
+        try:  # one entry at a time: another process may evict or write meanwhile
             if not atime.exists():
                 atime.write_bytes(entry.stat().st_mtime_ns.to_bytes(8, "little"))
                 written += 1
-    except OSError:
-        pass
+        except OSError:
+            continue
     return written
 
 

@@ -38,6 +38,7 @@ import numpy as np
 from ._cli_common import FitRejected
 from ._outdir import StagedOutput
 from ._progress import Steps
+from ._report_results import DEFAULT_LOG, assemble
 from ._report_limits import (
     PAPER_TABLE2,
     PAPER_TRAVERSE,
@@ -46,7 +47,6 @@ from ._report_limits import (
     crossing_limits,
     figure_curves,
     figure_operating_points,
-    finite_or_none,
     sensitivities,
 )
 
@@ -58,9 +58,6 @@ __all__ = [
     "PAPER_TABLE2",
     "PAPER_TRAVERSE",
 ]
-
-#: The shipped synthetic log (paper soil and wheel, 2 % noise), by resource name.
-DEFAULT_LOG = "ishigami2006_synthetic.csv"
 
 
 class ReportError(ValueError):
@@ -134,8 +131,8 @@ def _alongside():
 
     The worker computes in float64 as the caller does (JAX's x64 switch is
     per thread). On the way out, work not started is cancelled and running
-    work is waited for, so an error in the caller's steps leaves no thread
-    behind.
+    work is waited for (after an error in the caller's steps it finishes on
+    its own, so that the error is reported at once).
     """
 
     def timed(fn, *args):
@@ -147,33 +144,18 @@ def _alongside():
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="terrajax-report")
     try:
         yield lambda fn, *args: pool.submit(timed, fn, *args)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    except BaseException:
+        # An error (or Ctrl-C) in the caller's steps is reported at once; the
+        # work still running ends on its own (the interpreter waits for it).
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 def _canonical(soil):
     """Every field a strongly typed float64 array, so that compiled functions
     warmed up on one soil are reused (cache hits) for another."""
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), soil)
-
-
-NOTES = (
-    "Limits follow the paper's §4: mobility (a wheel's resistance torque reaches its motor's "
-    "limit), trafficability (no steady slip ≤ 1 balances the slope-parallel weight), tip-over "
-    "(a wheel load reaches zero) and soil failure (the soil beside a wheel cannot bear its "
-    "inclined load on the slope: Vesić's bearing capacity of the contact patch with load- and "
-    "ground-inclination factors, the paper's §4.2 redefinition of the crossing limit). "
-    "Crossing, the yaw moment is balanced by a differential wheel-speed command. The torque "
-    "bound asin(Σ τ_i / r_i / (m g)) is the steepest slope the motors could climb even with no "
-    "rolling resistance. The rover geometry not given in the paper (wheelbase, track, "
-    "centre-of-mass height, Config-B shift) is assumed in `terrajax.rovers`. The model with the "
-    "Table 1 soil is not expected to reproduce the paper's angles; the mechanism is what to read "
-    "here: Motor-A mobility-limited with the forward shift raising it, Motor-B "
-    "trafficability-limited and insensitive to the shift. The uncertainty is the linearised "
-    "propagation of the fit covariance, not a bound. On the Moon the same rover weighs 1/6: "
-    "the traction load and the wheel loads scale together, but the soil's cohesion does not, "
-    "so limits move."
-)
 
 
 SLOPES_DEG = np.arange(0.0, 40.5, 1.0)
@@ -312,7 +294,7 @@ def compute_report(
         ) as tick:
             sensitivity = sensitivities(fit, earth_gradients, tick) if fit is not None else []
 
-    results = _assemble(fit, fitted, log_list, climbing, crossing, sensitivity, tmap)
+    results = assemble(fit, fitted, log_list, climbing, crossing, sensitivity, tmap)
     results["sweep"] = sweep
     results["figures"] = figures
     results["fit_problems"] = problems
@@ -371,69 +353,3 @@ def _load_rover(spec):
     from terrajax.io import load_rover
 
     return load_rover(spec)
-
-
-def _assemble(fit, soil, logs, climbing, crossing, sensitivity, tmap) -> dict[str, Any]:
-    import terrajax as tj
-
-    logs_info = [
-        dict(
-            source=str(lg.source),
-            name=lg.name,
-            rows=int(lg.n_rows),
-            radius_m=float(lg.radius),
-            width_m=float(lg.width),
-            synthetic="SYNTHETIC" in (lg.name or "").upper(),
-        )
-        for lg in logs
-    ]
-    truth = None
-    if any(i["synthetic"] and Path(i["source"]).name == DEFAULT_LOG for i in logs_info):
-        truth = {k: float(v) for k, v in tj.soils.get("ishigami2006-regolith").as_dict().items()}
-    fit_dict = None
-    if fit is not None:
-        fit_dict = dict(
-            message=fit.message,
-            converged=bool(fit.converged),
-            iterations=int(fit.iterations),
-            reduced_chi2=float(fit.reduced_chi2),
-            n_rows=int(fit.n_rows),
-            names=list(fit.names),
-            values={k: float(v) for k, v in fit.values.items()},
-            stderr={k: finite_or_none(v) for k, v in fit.stderr.items()},
-            units=dict(fit.units),
-            identifiability=list(fit.identifiability),
-            correlation=np.asarray(fit.correlation).round(6).tolist(),
-            per_angle=[
-                dict(
-                    slip_angle_deg=float(a.slip_angle_deg),
-                    n=int(a.n),
-                    rms_drawbar_pull_pct=float(a.rmse_drawbar_pull_pct),
-                    rms_side_force_pct=finite_or_none(a.rmse_side_force_pct),
-                )
-                for a in fit.per_angle
-            ],
-        )
-    return dict(
-        generated=time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        version=tj.__version__,
-        jax_version=jax.__version__,
-        device=str(jax.devices()[0].device_kind),
-        logs=logs_info,
-        truth=truth,
-        fit=fit_dict,
-        soil={k: float(v) for k, v in soil.as_dict().items()},
-        climbing=climbing,
-        crossing=crossing,
-        sensitivity=sensitivity,
-        map=dict(
-            slopes_deg=np.degrees(tmap.slopes).round(6).tolist(),
-            headings_deg=np.degrees(tmap.headings).round(6).tolist(),
-            limit_code=np.asarray(tmap.limit_code).tolist(),
-            limits=list(tj.LIMITS),
-            max_slope_per_heading_deg=[
-                finite_or_none(v) for v in np.degrees(tmap.max_slope_per_heading())
-            ],
-        ),
-        notes=NOTES,
-    )

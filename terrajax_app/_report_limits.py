@@ -191,12 +191,13 @@ def figure_operating_points(soil):
     pull = tj.wheel_forces(
         soil, rover.wheel, loads, np.ones_like(loads), np.zeros_like(loads), throw=False
     )
-    cross = {}
+    cross, ratio = {}, None
     for label, steer_deg in STEERING.items():
         steered = tj.rovers.ishigami2006("B", "A", steering=jnp.radians(jnp.array(steer_deg)))
-        cross[label] = concrete(tj.operating_point(soil, steered, slopes, math.pi / 2))
-    first = cross[next(iter(STEERING))]  # Fig. 8 (b): the first case (no steering)
-    ratio = tj.soil_failure_ratio(soil, rover, first.forces, first.loads, slopes, math.pi / 2)
+        op = concrete(tj.operating_point(soil, steered, slopes, math.pi / 2))
+        cross[label] = op
+        if ratio is None:  # Fig. 8 (b): the first case (no steering)
+            ratio = tj.soil_failure_ratio(soil, steered, op.forces, op.loads, slopes, math.pi / 2)
     return dict(
         climbing=climb,
         pull=concrete(pull),

@@ -316,6 +316,17 @@ def _markdown(results: dict[str, Any]) -> str:
         ]
         lines += [f"| {label} | {t:.1f} |" for label, t in results["timings_s"].items()]
         lines.append("")
+        if results.get("alongside_s"):
+            lines += [
+                "A second thread computed these beside the sweep and the slope limits "
+                "(their steps above are the wait for them; the map step also drew "
+                "the figures that were ready):",
+                "",
+                "| computed alongside | s |",
+                "|---|---|",
+            ]
+            lines += [f"| {label} | {t:.1f} |" for label, t in results["alongside_s"].items()]
+            lines.append("")
     return "\n".join(lines)
 
 

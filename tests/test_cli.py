@@ -319,6 +319,24 @@ def test_second_process_reads_the_cache_and_gives_the_same_numbers(tmp_path, cac
     assert {p.name: p.stat().st_mtime_ns for p in cache.iterdir()} == entries
 
 
+def test_access_times_are_added_only_where_missing(tmp_path):
+    from terrajax_app._cli_cache import add_missing_access_times
+
+    (tmp_path / "a-cache").write_bytes(b"a")
+    (tmp_path / "b-cache").write_bytes(b"b")
+    (tmp_path / "b-atime").write_bytes((7).to_bytes(8, "little"))  # JAX's own: kept
+    # An entry gone between the listing and its stat (a dangling link here):
+    # skipped, the others still done.
+    (tmp_path / "0-cache").symlink_to(tmp_path / "evicted")
+    assert add_missing_access_times(tmp_path) == 1
+    assert not (tmp_path / "0-atime").exists()
+    mtime = (tmp_path / "a-cache").stat().st_mtime_ns
+    assert (tmp_path / "a-atime").read_bytes() == mtime.to_bytes(8, "little")
+    assert (tmp_path / "b-atime").read_bytes() == (7).to_bytes(8, "little")
+    assert add_missing_access_times(tmp_path) == 0
+    assert add_missing_access_times(tmp_path / "absent") == 0
+
+
 def test_no_cache_writes_nothing(tmp_path, cache_env):
     cache = tmp_path / "cache"
     env = dict(cache_env, TERRAJAX_CACHE_DIR=str(cache))
