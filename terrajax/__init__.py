@@ -20,7 +20,9 @@ from ._jit import compile_mode as compile_mode
 from ._jit import set_compile_mode as set_compile_mode
 from ._program_cache import program_cache_dir as program_cache_dir
 from ._program_cache import program_cache_max_bytes as program_cache_max_bytes
+from ._program_cache import preload_programs as preload_programs
 from ._program_cache import set_program_cache as set_program_cache
+from ._program_cache import used_programs as used_programs
 from ._angles import contact_angles as contact_angles
 from ._forces import forces_at_sinkage as forces_at_sinkage
 from ._params import Soil as Soil

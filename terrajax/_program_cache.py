@@ -53,14 +53,27 @@ from pathlib import Path
 
 import jax
 
+from ._fresh_compile import SALT_OPTION, compile_past_jax_cache, compiled_fresh
 from ._program_key import Unkeyable, environment_key, leaf_type, plain, source_hash, tree_key
 
-__all__ = ["set_program_cache", "program_cache_dir", "program_cache_max_bytes", "ProgramCache"]
+__all__ = [
+    "set_program_cache",
+    "program_cache_dir",
+    "program_cache_max_bytes",
+    "preload_programs",
+    "used_programs",
+    "ProgramCache",
+]
 
 #: The folder in use (None: off). Module state, set by the application.
 _DIR: list[Path | None] = [None]
 #: Programs of this process by key (every function's: the key names it).
 _MEMORY: dict[str, jax.stages.Compiled] = {}
+#: Keys of the programs this process has used, in the order of first use.
+_USED: dict[str, None] = {}
+#: Keys a preloading thread is reading now, each with the event set when done.
+_LOADING: dict[str, threading.Event] = {}
+_LOCK = threading.Lock()
 
 #: Default size budget of the folder, bytes (about 18 versions of the report's programs).
 DEFAULT_MAX_BYTES = 512 * 2**20
@@ -91,7 +104,9 @@ def set_program_cache(
     if max_bytes is not None and max_bytes < 0:
         raise ValueError(f"max_bytes={max_bytes!r}: expected a size >= 0 bytes, or None")
     previous = _DIR[0]
-    _MEMORY.clear()
+    with _LOCK:
+        _MEMORY.clear()
+        _USED.clear()
     _DIR[0] = None if path is None else Path(path).expanduser()
     _MAX_BYTES[0] = max_bytes
     return previous
@@ -107,6 +122,65 @@ def program_cache_max_bytes() -> int | None:
     return _MAX_BYTES[0]
 
 
+def used_programs() -> list[str]:
+    """Keys of the programs this process has run through the cache, in the order of first use.
+
+    Since the cache was last set (`set_program_cache`). An application can
+    save them after a command and hand them to `preload_programs` when the
+    command runs again.
+    """
+    with _LOCK:
+        return list(_USED)
+
+
+def preload_programs(keys) -> threading.Thread:
+    """Load the programs of `keys` from the cache folder on a background thread.
+
+    Loading an executable (deserialising and linking its code, about 0.2 s
+    per MB) releases the GIL, so it overlaps with the caller's own work; a
+    call that needs a program being loaded waits for that load instead of
+    reading the file again. Keys without a file (another version's, or
+    pruned) are skipped; nothing is compiled, and no error is raised.
+
+    Args:
+        keys: Program keys, e.g. a previous run's `used_programs()`; the
+            largest programs are loaded first.
+
+    Returns:
+        The started (daemon) thread; joining it is optional.
+    """
+    folder = _DIR[0]
+    keys = [str(k) for k in keys]
+
+    def size(key):
+        try:
+            return (folder / f"{key}.program").stat().st_size
+        except (OSError, TypeError):
+            return -1
+
+    def run():
+        # Largest first: a caller loads what it needs at once itself, while
+        # this thread gets ahead on the programs that take longest to load.
+        for key in sorted(keys, key=size, reverse=True):
+            with _LOCK:
+                if folder is None or _DIR[0] != folder or key in _MEMORY or key in _LOADING:
+                    continue
+                done = _LOADING[key] = threading.Event()
+            try:
+                compiled = _load_file(folder / f"{key}.program")
+                with _LOCK:
+                    if compiled is not None and _DIR[0] == folder:
+                        _MEMORY.setdefault(key, compiled)
+            finally:
+                with _LOCK:
+                    del _LOADING[key]
+                done.set()
+
+    thread = threading.Thread(target=run, name="terrajax-preload", daemon=True)
+    thread.start()
+    return thread
+
+
 def _native_kernels_ready() -> bool:
     """Initialises jaxlib's LAPACK kernels, as lowering `eigh` or `solve` would.
 
@@ -115,6 +189,11 @@ def _native_kernels_ready() -> bool:
     `eigh` segfaults). Where the initialiser is not found (another jaxlib),
     nothing is loaded.
     """
+    with _LAPACK_LOCK:  # the main thread and a preloading one
+        return _initialise_native_kernels()
+
+
+def _initialise_native_kernels() -> bool:
     if not _LAPACK_READY:
         try:
             from jaxlib import lapack
@@ -127,72 +206,7 @@ def _native_kernels_ready() -> bool:
 
 
 _LAPACK_READY: list[bool] = []
-_HITS = threading.local()
-
-
-def _count_hit(event, **kwargs):
-    if event == "/jax/compilation_cache/cache_hits":
-        _HITS.hits = getattr(_HITS, "hits", 0) + 1
-
-
-def _count_compile(event, duration, **kwargs):
-    if event == "/jax/core/compile/backend_compile_duration":
-        _HITS.compiles = getattr(_HITS, "compiles", 0) + 1
-
-
-def _compiled_fresh(compile_fn):
-    """(fresh, compile_fn()): fresh when XLA compiled it here and then.
-
-    An executable that JAX loaded from its persistent cache serialises
-    without its compiled functions (measured: the loaded program fails with
-    "Function tan_divide_fusion not found"), and JAX's in-memory cache can
-    hand back such an executable later without a new event. So a program is
-    stored only when this thread saw a backend compile and no persistent
-    cache hit while it was built.
-    """
-    if not _LISTENING:
-        jax.monitoring.register_event_listener(_count_hit)
-        jax.monitoring.register_event_duration_secs_listener(_count_compile)
-        _LISTENING.append(True)
-    hits, compiles = getattr(_HITS, "hits", 0), getattr(_HITS, "compiles", 0)
-    compiled = compile_fn()
-    fresh = getattr(_HITS, "hits", 0) == hits and getattr(_HITS, "compiles", 0) > compiles
-    return fresh, compiled
-
-
-#: A debug option that changes no code (the HLO modules to dump, where dumping
-#: is on at all), set to a value unique to a program: its compile then misses
-#: JAX's in-memory and persistent caches, which key on the compile options.
-_SALT_OPTION = "xla_dump_hlo_module_re"
-
-
-_LISTENING: list[bool] = []
-
-
-def _compile_past_jax_cache(lowered, options):
-    """`lowered.compile()` with JAX's persistent cache off for this one compile.
-
-    Taken only where one of JAX's caches had the program and ours did not
-    (ours is keyed by the source, so an edit or upgrade that leaves a
-    program's HLO as it was; or a second key for the same HLO): one more XLA
-    compile, after which the program is stored here and every later run
-    loads it. `options` carry a salt (`_SALT_OPTION`) so that JAX's
-    in-memory cache misses too. JAX's setting is restored at once.
-    """
-    from jax.experimental.compilation_cache import compilation_cache
-
-    with _TOGGLE:  # one toggle at a time: each restores what it found
-        enabled = jax.config.jax_enable_compilation_cache
-        jax.config.update("jax_enable_compilation_cache", False)
-        compilation_cache.reset_cache()
-        try:
-            return lowered.compile(compiler_options=dict(options))
-        finally:
-            jax.config.update("jax_enable_compilation_cache", enabled)
-            compilation_cache.reset_cache()
-
-
-_TOGGLE = threading.Lock()
+_LAPACK_LOCK = threading.Lock()
 
 
 class ProgramCache:
@@ -285,41 +299,45 @@ class ProgramCache:
         except Exception:  # not keyable (or a call jit will reject): plain jit
             return NotImplemented
         key = hashlib.sha256("\n".join(parts).encode()).hexdigest()
-        compiled = _MEMORY.get(key)
-        if compiled is None:
-            compiled = self._load(key)
+        compiled = self._loaded(key)
         if compiled is None:
             lowered = self._jitted.lower(*args, **kwargs)
-            fresh, compiled = _compiled_fresh(lowered.compile)
+            fresh, compiled = compiled_fresh(lowered.compile)
             if not fresh:  # from one of JAX's caches: not storable, so compile it
-                salted = {**self._options, _SALT_OPTION: f"^terrajax-program-{key}$"}
-                fresh, compiled = _compiled_fresh(lambda: _compile_past_jax_cache(lowered, salted))
+                salted = {**self._options, SALT_OPTION: f"^terrajax-program-{key}$"}
+                fresh, compiled = compiled_fresh(lambda: compile_past_jax_cache(lowered, salted))
             if fresh:
                 self._store(key, compiled)
-        _MEMORY[key] = compiled
+        with _LOCK:
+            _MEMORY[key] = compiled
+            _USED.setdefault(key)
         return compiled(*dyn_args, **dyn_kwargs)
 
     def _path(self, key: str) -> Path:
         return _DIR[0] / f"{key}.program"
 
-    def _load(self, key: str):
-        from jax.experimental import serialize_executable
+    def _loaded(self, key: str):
+        """The program of `key` from memory or the folder (None: neither has it).
 
-        if not _native_kernels_ready():
-            return None
-        path = self._path(key)
+        One load per key: a load another thread (`preload_programs`) has
+        started is waited for, and one started here is marked for the others.
+        """
+        while True:
+            with _LOCK:
+                compiled = _MEMORY.get(key)
+                loading = _LOADING.get(key)
+                if compiled is None and loading is None:
+                    mine = _LOADING[key] = threading.Event()
+                    break
+            if compiled is not None:
+                return compiled
+            loading.wait()
         try:
-            with open(path, "rb") as f:
-                blob, in_tree, out_tree = pickle.load(f)
-            compiled = serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
-        except FileNotFoundError:
-            return None
-        except Exception:  # unreadable or from an incompatible writer: compile again
-            return None
-        try:
-            os.utime(path)  # recently used: the last to be pruned
-        except OSError:
-            pass
+            compiled = _load_file(self._path(key))
+        finally:
+            with _LOCK:
+                del _LOADING[key]
+            mine.set()
         return compiled
 
     def _store(self, key: str, compiled) -> None:
@@ -349,6 +367,27 @@ class ProgramCache:
             _prune(folder, folder / f"{key}.program", _MAX_BYTES[0])
         except OSError:
             return
+
+
+def _load_file(path: Path):
+    """The executable stored at `path`, or None (absent, unreadable, incompatible)."""
+    from jax.experimental import serialize_executable
+
+    if not _native_kernels_ready():
+        return None
+    try:
+        with open(path, "rb") as f:
+            blob, in_tree, out_tree = pickle.load(f)
+        compiled = serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
+    except FileNotFoundError:
+        return None
+    except Exception:  # unreadable or from an incompatible writer: compile again
+        return None
+    try:
+        os.utime(path)  # recently used: the last to be pruned
+    except OSError:
+        pass
+    return compiled
 
 
 def _prune(folder: Path, keep: Path, budget: int | None) -> None:

@@ -22,6 +22,7 @@ Where (first that applies):
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 from collections.abc import Iterator, Mapping
@@ -132,15 +133,44 @@ def resolve_cache_dir(
     return default_cache_dir(env)
 
 
+def _manifest(path: Path, command: str) -> Path:
+    return path / PROGRAMS_SUBDIR / f"manifest-{command}.json"
+
+
+def _read_manifest(path: Path) -> list[str]:
+    """The program keys a previous run of a command used ([] when unreadable)."""
+    try:
+        keys = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return []
+    return [k for k in keys if isinstance(k, str)] if isinstance(keys, list) else []
+
+
+def _write_manifest(path: Path, keys: list[str]) -> None:
+    """Write `keys` atomically (a cache is an optimisation: errors are ignored)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(keys))
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
 @contextmanager
-def compilation_cache(no_cache: bool) -> Iterator[Path | None]:
+def compilation_cache(no_cache: bool, command: str | None = None) -> Iterator[Path | None]:
     """Enable (or disable) JAX's persistent cache for the duration of one command.
 
     The previous settings come back afterwards, so that a program calling
-    `terrajax_app.cli.main` in-process keeps its own configuration.
+    `terrajax_app.cli.main` in-process keeps its own configuration. With a
+    cache and a `command`, the programs the command's previous successful
+    run used (``programs/manifest-COMMAND.json``) are loaded on a background
+    thread while the command starts (`terrajax.preload_programs`: loading
+    releases the GIL), and a successful run records its own.
 
     Args:
         no_cache: The `--no-cache` flag.
+        command: The command's name, for its list of programs.
 
     Yields:
         The cache folder in use, or None.
@@ -164,7 +194,7 @@ def compilation_cache(no_cache: bool) -> Iterator[Path | None]:
         add_missing_access_times(path)
     import terrajax as tj
 
-    saved_programs = tj.program_cache_dir()
+    saved_programs, preload = tj.program_cache_dir(), None
     saved_budget = tj.program_cache_max_bytes()
     try:
         if path is None:
@@ -176,8 +206,16 @@ def compilation_cache(no_cache: bool) -> Iterator[Path | None]:
             jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
             jax.config.update("jax_compilation_cache_max_size", MAX_CACHE_BYTES)
             tj.set_program_cache(path / PROGRAMS_SUBDIR, max_bytes=MAX_CACHE_BYTES)
+            if command:
+                preload = tj.preload_programs(_read_manifest(_manifest(path, command)))
         yield path
+        if path is not None and command:
+            manifest, used = _manifest(path, command), tj.used_programs()
+            if used and used != _read_manifest(manifest):
+                _write_manifest(manifest, used)
     finally:
+        if preload is not None:
+            preload.join()  # before the cache is switched back
         for name, value in saved.items():
             jax.config.update(name, value)
         tj.set_program_cache(saved_programs, max_bytes=saved_budget)

@@ -208,7 +208,7 @@ def compute_report(
     *,
     steps: Steps,
     force: bool = False,
-    on_curves: Callable[[dict[str, Any]], Any] | None = None,
+    on_ready: Callable[[dict[str, Any]], Any] | None = None,
 ) -> dict[str, Any]:
     """Run the whole pipeline in this process; return the results dictionary.
 
@@ -220,10 +220,11 @@ def compute_report(
             Motor-B, Config-A).
         steps: Where each step is announced and timed.
         force: Report on a fit that `terrajax_app._cli_fit.fit_problems` rejects.
-        on_curves: Called on this thread with ``{"sweep", "figures"}`` as soon
-            as those are computed, while the map may still be computing on the
-            second thread (`run_report` draws their figures then); its time is
-            in the map step's.
+        on_ready: Called on this thread with each part of the results as it
+            is computed, ``{"sweep"}`` in the sweep step and ``{"figures"}`` in
+            the map step, while the second thread still computes
+            (`run_report` draws their figures then); its time is in that
+            step's.
 
     Returns:
         The results (JSON-ready apart from NumPy arrays and non-finite
@@ -259,6 +260,8 @@ def compute_report(
             began = steps.k + 1
             with steps.step("sweeping the fitted model (Fig. 5)"):
                 sweep = _sweep(fit, fitted, log_list[0] if log_list else None)
+                if on_ready is not None:
+                    on_ready({"sweep": sweep})
             with steps.step(
                 "slope limits climbing and crossing, Earth and Moon",
                 total=2 * (len(PAPER_TABLE2) + len(STEERING)),
@@ -285,8 +288,8 @@ def compute_report(
                 figures = figure_curves(collect(points_job, label, tick), climbing, crossing)
             label = f"traversability map, {len(SLOPES_DEG)} slopes x {len(HEADINGS_DEG)} headings"
             with steps.step(label) as tick:
-                if on_curves is not None:  # meanwhile, in this step's time
-                    on_curves({"sweep": sweep, "figures": figures})
+                if on_ready is not None:  # meanwhile, in this step's time
+                    on_ready({"figures": figures})
                 tmap = collect(map_job, label, tick)
         with steps.step(
             "sensitivities and propagated uncertainty",
@@ -329,12 +332,12 @@ def run_report(
         steps = Steps(8, quiet=quiet)  # seven compute steps, then writing
         written = []
 
-        def draw_curves(partial):
-            # While the map computes on the second thread: these figures'
-            # matplotlib time (most of the writing) overlaps with it.
+        def draw(partial):
+            # While the second thread computes: the figures' matplotlib time
+            # (most of the writing) overlaps with it.
             written.extend(render_figures(partial, stage.path, ("fig5", "fig6", "fig8", "fig11")))
 
-        results = compute_report(logs, soil, rover, steps=steps, force=force, on_curves=draw_curves)
+        results = compute_report(logs, soil, rover, steps=steps, force=force, on_ready=draw)
         with steps.step("writing report.html, report.md, results.json and the figures"):
             results["timings_s"] = {label: round(t, 3) for label, t in steps.timings}
             results = render(results, stage.path, written=written)

@@ -260,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         # The application computes in float64 (scoped: the library never
         # changes the global JAX configuration).
-        with compilation_cache(args.no_cache), jax.enable_x64(True):
+        with compilation_cache(args.no_cache, args.command), jax.enable_x64(True):
             return int(args.func(args) or 0)
     except FitRejected as err:
         print(f"terrajax {args.command}: {err}", file=sys.stderr)

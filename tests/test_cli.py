@@ -311,8 +311,11 @@ def test_second_process_reads_the_cache_and_gives_the_same_numbers(tmp_path, cac
     ).stat().st_mtime_ns.to_bytes(8, "little")
     entries = {p.name: p.stat().st_mtime_ns for p in cache.iterdir()}
     assert len(list(cache.glob("*-cache"))) > 1, "JAX's cache wrote nothing"
-    # terrajax's program cache (the compiled entry points, loaded without tracing).
+    # terrajax's program cache (the compiled entry points, loaded without tracing),
+    # with the list of the command's programs that the next run preloads.
     assert any((cache / "programs").glob("*.program"))
+    keys = json.loads((cache / "programs" / "manifest-sweep.json").read_text())
+    assert keys and all((cache / "programs" / f"{k}.program").exists() for k in keys)
     second = _sweep_process(tmp_path / "b", env)
     assert second == first
     # Nothing recompiled: a compiled function would have been written again.

@@ -204,3 +204,24 @@ def test_the_folder_keeps_to_its_budget_least_recently_used_first(tmp_path):
             tj.set_program_cache(folder, max_bytes=-1)
     finally:
         tj.set_program_cache(previous)
+
+
+def test_preloaded_programs_are_served_from_memory(cache_dir):
+    x = jnp.linspace(0.0, 1.0, 5)
+    first = float(_scaled_sum(x, 2.0))
+    float(_halved_jit(4.0, mode="half"))
+    used = tj.used_programs()
+    assert len(used) == 2 and len(set(used)) == 2  # in the order of first use
+    assert used[0] != used[1]
+    _forget(cache_dir)
+    assert tj.used_programs() == []
+    # Unknown keys (another version's programs) are skipped, nothing raised.
+    tj.preload_programs(["0" * 64, *used]).join()
+    for path in cache_dir.glob("*.program"):
+        path.unlink()
+    # Served from memory: nothing traced, nothing compiled (a compile would be stored).
+    again, traced = _traces_of("_scaled_sum", lambda: float(_scaled_sum(x, 2.0)))
+    assert traced == 0 and again == first
+    assert float(_halved_jit(4.0, mode="half")) == 2.0
+    assert not list(cache_dir.glob("*.program"))
+    assert tj.used_programs() == used
