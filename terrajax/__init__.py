@@ -21,6 +21,7 @@ from ._jit import set_compile_mode as set_compile_mode
 from ._program_cache import program_cache_dir as program_cache_dir
 from ._program_cache import program_cache_max_bytes as program_cache_max_bytes
 from ._program_cache import preload_programs as preload_programs
+from ._program_cache import program_cache_stamp as program_cache_stamp
 from ._program_cache import set_program_cache as set_program_cache
 from ._program_cache import used_programs as used_programs
 from ._angles import contact_angles as contact_angles

@@ -46,6 +46,7 @@ import hashlib
 import inspect
 import os
 import pickle
+import re
 import sys
 import tempfile
 import threading
@@ -53,6 +54,7 @@ from pathlib import Path
 
 import jax
 
+from ._program_files import load_program, prune_programs
 from ._fresh_compile import SALT_OPTION, compile_past_jax_cache, compiled_fresh
 from ._program_key import Unkeyable, environment_key, leaf_type, plain, source_hash, tree_key
 
@@ -61,6 +63,7 @@ __all__ = [
     "program_cache_dir",
     "program_cache_max_bytes",
     "preload_programs",
+    "program_cache_stamp",
     "used_programs",
     "ProgramCache",
 ]
@@ -71,8 +74,10 @@ _DIR: list[Path | None] = [None]
 _MEMORY: dict[str, jax.stages.Compiled] = {}
 #: Keys of the programs this process has used, in the order of first use.
 _USED: dict[str, None] = {}
-#: Keys a preloading thread is reading now, each with the event set when done.
+#: Keys some thread is reading from the folder now, each with the event set when done.
 _LOADING: dict[str, threading.Event] = {}
+#: What a program key looks like (a SHA-256, hexadecimal).
+_KEY = re.compile(r"[0-9a-f]{64}")
 _LOCK = threading.Lock()
 
 #: Default size budget of the folder, bytes (about 18 versions of the report's programs).
@@ -103,12 +108,12 @@ def set_program_cache(
     """
     if max_bytes is not None and max_bytes < 0:
         raise ValueError(f"max_bytes={max_bytes!r}: expected a size >= 0 bytes, or None")
-    previous = _DIR[0]
-    with _LOCK:
+    with _LOCK:  # a preloading thread checks the folder under the same lock
+        previous = _DIR[0]
         _MEMORY.clear()
         _USED.clear()
-    _DIR[0] = None if path is None else Path(path).expanduser()
-    _MAX_BYTES[0] = max_bytes
+        _DIR[0] = None if path is None else Path(path).expanduser()
+        _MAX_BYTES[0] = max_bytes
     return previous
 
 
@@ -127,10 +132,24 @@ def used_programs() -> list[str]:
 
     Since the cache was last set (`set_program_cache`). An application can
     save them after a command and hand them to `preload_programs` when the
-    command runs again.
+    command runs again (with `program_cache_stamp`, to tell whether they
+    still belong to the code that runs).
     """
     with _LOCK:
         return list(_USED)
+
+
+def program_cache_stamp(*packages: str) -> str:
+    """A string that changes whenever the keys of this process's programs may change.
+
+    It hashes what every key holds beyond the function and its arguments:
+    the environment (JAX and jaxlib versions, the float64 mode of the calling
+    thread, backend, CPU) and the source of terrajax and of `packages` (an
+    application's own packages whose functions are cached). Keys saved under
+    one stamp are worth preloading only under the same stamp.
+    """
+    parts = [environment_key(), source_hash("terrajax"), *map(source_hash, packages)]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
 def preload_programs(keys) -> threading.Thread:
@@ -139,18 +158,20 @@ def preload_programs(keys) -> threading.Thread:
     Loading an executable (deserialising and linking its code, about 0.2 s
     per MB) releases the GIL, so it overlaps with the caller's own work; a
     call that needs a program being loaded waits for that load instead of
-    reading the file again. Keys without a file (another version's, or
-    pruned) are skipped; nothing is compiled, and no error is raised.
+    reading the file again. Entries that are not keys, and keys without a
+    file, are skipped; nothing is compiled, and no error is raised. The
+    thread stops after its current file when the cache is set again.
 
     Args:
         keys: Program keys, e.g. a previous run's `used_programs()`; the
             largest programs are loaded first.
 
     Returns:
-        The started (daemon) thread; joining it is optional.
+        The started thread; joining it is optional (it is not a daemon, so
+        the interpreter waits for it rather than stop it mid-load).
     """
     folder = _DIR[0]
-    keys = [str(k) for k in keys]
+    keys = [k for k in dict.fromkeys(keys) if isinstance(k, str) and _KEY.fullmatch(k)]
 
     def size(key):
         try:
@@ -163,50 +184,24 @@ def preload_programs(keys) -> threading.Thread:
         # this thread gets ahead on the programs that take longest to load.
         for key in sorted(keys, key=size, reverse=True):
             with _LOCK:
-                if folder is None or _DIR[0] != folder or key in _MEMORY or key in _LOADING:
+                if folder is None or _DIR[0] != folder:
+                    return
+                if key in _MEMORY or key in _LOADING:
                     continue
                 done = _LOADING[key] = threading.Event()
+            compiled = None
             try:
-                compiled = _load_file(folder / f"{key}.program")
+                compiled = load_program(folder / f"{key}.program")
+            finally:
                 with _LOCK:
                     if compiled is not None and _DIR[0] == folder:
                         _MEMORY.setdefault(key, compiled)
-            finally:
-                with _LOCK:
                     del _LOADING[key]
                 done.set()
 
-    thread = threading.Thread(target=run, name="terrajax-preload", daemon=True)
+    thread = threading.Thread(target=run, name="terrajax-preload", daemon=False)
     thread.start()
     return thread
-
-
-def _native_kernels_ready() -> bool:
-    """Initialises jaxlib's LAPACK kernels, as lowering `eigh` or `solve` would.
-
-    A loaded executable calls them by address and was never lowered in this
-    process; uninitialised, the call crashes the process (measured: a loaded
-    `eigh` segfaults). Where the initialiser is not found (another jaxlib),
-    nothing is loaded.
-    """
-    with _LAPACK_LOCK:  # the main thread and a preloading one
-        return _initialise_native_kernels()
-
-
-def _initialise_native_kernels() -> bool:
-    if not _LAPACK_READY:
-        try:
-            from jaxlib import lapack
-
-            lapack._lapack.initialize()
-        except Exception:
-            return False
-        _LAPACK_READY.append(True)
-    return True
-
-
-_LAPACK_READY: list[bool] = []
-_LAPACK_LOCK = threading.Lock()
 
 
 class ProgramCache:
@@ -322,23 +317,26 @@ class ProgramCache:
         One load per key: a load another thread (`preload_programs`) has
         started is waited for, and one started here is marked for the others.
         """
-        while True:
-            with _LOCK:
-                compiled = _MEMORY.get(key)
-                loading = _LOADING.get(key)
-                if compiled is None and loading is None:
-                    mine = _LOADING[key] = threading.Event()
-                    break
-            if compiled is not None:
-                return compiled
-            loading.wait()
+        mine, compiled = threading.Event(), None
         try:
-            compiled = _load_file(self._path(key))
+            while True:
+                with _LOCK:
+                    compiled = _MEMORY.get(key)
+                    if compiled is not None:
+                        return compiled
+                    loading = _LOADING.setdefault(key, mine)
+                if loading is mine:
+                    break
+                loading.wait()
+            compiled = load_program(self._path(key))
+            return compiled
         finally:
             with _LOCK:
-                del _LOADING[key]
+                if _LOADING.get(key) is mine:
+                    if compiled is not None:
+                        _MEMORY.setdefault(key, compiled)
+                    del _LOADING[key]
             mine.set()
-        return compiled
 
     def _store(self, key: str, compiled) -> None:
         from jax.experimental import serialize_executable
@@ -364,58 +362,6 @@ class ProgramCache:
         except Exception:  # a cache is an optimisation: the result stands without it
             return
         try:
-            _prune(folder, folder / f"{key}.program", _MAX_BYTES[0])
+            prune_programs(folder, folder / f"{key}.program", _MAX_BYTES[0])
         except OSError:
             return
-
-
-def _load_file(path: Path):
-    """The executable stored at `path`, or None (absent, unreadable, incompatible)."""
-    from jax.experimental import serialize_executable
-
-    if not _native_kernels_ready():
-        return None
-    try:
-        with open(path, "rb") as f:
-            blob, in_tree, out_tree = pickle.load(f)
-        compiled = serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
-    except FileNotFoundError:
-        return None
-    except Exception:  # unreadable or from an incompatible writer: compile again
-        return None
-    try:
-        os.utime(path)  # recently used: the last to be pruned
-    except OSError:
-        pass
-    return compiled
-
-
-def _prune(folder: Path, keep: Path, budget: int | None) -> None:
-    """Deletes the least recently used programs of `folder` (not `keep`) until it fits `budget`.
-
-    Other writers' temporary files (``.tmp-*``) are neither counted nor deleted.
-    """
-    if budget is None:
-        return
-    entries = []
-    for path in folder.glob("*.program"):
-        if path.name.startswith("."):
-            continue
-        try:
-            st = path.stat()
-        except OSError:  # deleted meanwhile (another process pruning)
-            continue
-        entries.append((st.st_mtime, st.st_size, path))
-    total = sum(size for _, size, _ in entries)
-    for _, size, path in sorted(entries):
-        if total <= budget:
-            break
-        if path == keep:
-            continue
-        try:
-            path.unlink()
-        except FileNotFoundError:
-            pass
-        except OSError:
-            continue
-        total -= size

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import hashlib
+import importlib.util
 import os
 import platform
 import sys
@@ -63,12 +64,22 @@ def plain(x) -> str:
     raise Unkeyable(type(x).__name__)
 
 
+def _package_roots(package: str) -> list[str]:
+    """The folders of a top-level package (imported or not: found without importing it)."""
+    module = sys.modules.get(package)
+    if module is not None:
+        return list(getattr(module, "__path__", None) or [os.path.dirname(module.__file__)])
+    spec = importlib.util.find_spec(package)
+    if spec is None:
+        raise ModuleNotFoundError(f"no package {package!r} to hash")
+    return list(spec.submodule_search_locations or []) or [os.path.dirname(spec.origin)]
+
+
 def source_hash(package: str) -> str:
-    """sha256 of every .py file of an imported package (sorted by path)."""
+    """sha256 of every .py file of a package (sorted by path)."""
     if package not in _SOURCE_HASHES:
         digest = hashlib.sha256()
-        module = sys.modules[package]
-        for root in getattr(module, "__path__", None) or [os.path.dirname(module.__file__)]:
+        for root in _package_roots(package):
             for path in sorted(Path(root).rglob("*.py")):
                 digest.update(str(path.relative_to(root)).encode())
                 digest.update(path.read_bytes())

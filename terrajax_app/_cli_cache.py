@@ -137,24 +137,36 @@ def _manifest(path: Path, command: str) -> Path:
     return path / PROGRAMS_SUBDIR / f"manifest-{command}.json"
 
 
-def _read_manifest(path: Path) -> list[str]:
-    """The program keys a previous run of a command used ([] when unreadable)."""
+#: The application's packages whose functions terrajax's program cache keys too.
+_PACKAGES = ("fitting", "terrajax_app")
+
+
+def _read_manifest(path: Path, stamp: str) -> list[str]:
+    """The program keys a previous run of a command used under `stamp` ([] otherwise).
+
+    A manifest written by other code or another JAX (another stamp) lists
+    programs this run would never use: none is preloaded.
+    """
     try:
-        keys = json.loads(path.read_text())
-    except (OSError, ValueError):
+        data = json.loads(path.read_text())
+        keys = data["keys"] if data.get("stamp") == stamp else []
+        return [k for k in keys if isinstance(k, str)]
+    except Exception:  # absent, unreadable or malformed: nothing to preload
         return []
-    return [k for k in keys if isinstance(k, str)] if isinstance(keys, list) else []
 
 
-def _write_manifest(path: Path, keys: list[str]) -> None:
-    """Write `keys` atomically (a cache is an optimisation: errors are ignored)."""
+def _write_manifest(path: Path, stamp: str, keys: list[str]) -> None:
+    """Write the manifest atomically (a cache is an optimisation: errors are ignored)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(keys))
+        tmp.write_text(json.dumps({"stamp": stamp, "keys": keys}))
         os.replace(tmp, path)
     except OSError:
-        pass
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
 
 
 @contextmanager
@@ -164,9 +176,10 @@ def compilation_cache(no_cache: bool, command: str | None = None) -> Iterator[Pa
     The previous settings come back afterwards, so that a program calling
     `terrajax_app.cli.main` in-process keeps its own configuration. With a
     cache and a `command`, the programs the command's previous successful
-    run used (``programs/manifest-COMMAND.json``) are loaded on a background
-    thread while the command starts (`terrajax.preload_programs`: loading
-    releases the GIL), and a successful run records its own.
+    run used (``programs/manifest-COMMAND.json``, kept only under the same
+    `terrajax.program_cache_stamp`: the same code and JAX) are loaded on a
+    background thread while the command starts (`terrajax.preload_programs`:
+    loading releases the GIL), and a successful run records its own.
 
     Args:
         no_cache: The `--no-cache` flag.
@@ -207,15 +220,18 @@ def compilation_cache(no_cache: bool, command: str | None = None) -> Iterator[Pa
             jax.config.update("jax_compilation_cache_max_size", MAX_CACHE_BYTES)
             tj.set_program_cache(path / PROGRAMS_SUBDIR, max_bytes=MAX_CACHE_BYTES)
             if command:
-                preload = tj.preload_programs(_read_manifest(_manifest(path, command)))
+                stamp = tj.program_cache_stamp(*_PACKAGES)
+                manifest = _manifest(path, command)
+                preload = tj.preload_programs(_read_manifest(manifest, stamp))
         yield path
-        if path is not None and command:
-            manifest, used = _manifest(path, command), tj.used_programs()
-            if used and used != _read_manifest(manifest):
-                _write_manifest(manifest, used)
-    finally:
         if preload is not None:
-            preload.join()  # before the cache is switched back
+            # In sorted order: with two threads the order of first use varies.
+            used = sorted(set(tj.used_programs()))
+            if used and used != sorted(set(_read_manifest(manifest, stamp))):
+                _write_manifest(manifest, stamp, used)
+    finally:
         for name, value in saved.items():
             jax.config.update(name, value)
         tj.set_program_cache(saved_programs, max_bytes=saved_budget)
+        if preload is not None:
+            preload.join()  # it stops after its current file: the cache was set again

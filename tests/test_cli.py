@@ -314,8 +314,10 @@ def test_second_process_reads_the_cache_and_gives_the_same_numbers(tmp_path, cac
     # terrajax's program cache (the compiled entry points, loaded without tracing),
     # with the list of the command's programs that the next run preloads.
     assert any((cache / "programs").glob("*.program"))
-    keys = json.loads((cache / "programs" / "manifest-sweep.json").read_text())
-    assert keys and all((cache / "programs" / f"{k}.program").exists() for k in keys)
+    manifest = json.loads((cache / "programs" / "manifest-sweep.json").read_text())
+    assert len(manifest["stamp"]) == 64  # `terrajax.program_cache_stamp` of that process
+    assert manifest["keys"] == sorted(manifest["keys"])
+    assert any((cache / "programs" / f"{k}.program").exists() for k in manifest["keys"])
     second = _sweep_process(tmp_path / "b", env)
     assert second == first
     # Nothing recompiled: a compiled function would have been written again.
@@ -338,6 +340,20 @@ def test_access_times_are_added_only_where_missing(tmp_path):
     assert (tmp_path / "b-atime").read_bytes() == (7).to_bytes(8, "little")
     assert add_missing_access_times(tmp_path) == 0
     assert add_missing_access_times(tmp_path / "absent") == 0
+
+
+def test_a_manifest_of_other_code_or_malformed_preloads_nothing(tmp_path):
+    from terrajax_app._cli_cache import _read_manifest, _write_manifest
+
+    path = tmp_path / "programs" / "manifest-x.json"
+    _write_manifest(path, "stamp-a", ["a" * 64, "b" * 64])
+    assert _read_manifest(path, "stamp-a") == ["a" * 64, "b" * 64]
+    assert _read_manifest(path, "stamp-b") == []  # another version's programs
+    assert not [p for p in path.parent.iterdir() if p.name.startswith(".")]  # no temporary left
+    for text in ("[", "[1, 2]", '{"stamp": "stamp-a", "keys": 3}', "[" * 100000 + "]" * 100000):
+        path.write_text(text)
+        assert _read_manifest(path, "stamp-a") == []
+    assert _read_manifest(tmp_path / "absent.json", "stamp-a") == []
 
 
 def test_no_cache_writes_nothing(tmp_path, cache_env):

@@ -215,8 +215,9 @@ def test_preloaded_programs_are_served_from_memory(cache_dir):
     assert used[0] != used[1]
     _forget(cache_dir)
     assert tj.used_programs() == []
-    # Unknown keys (another version's programs) are skipped, nothing raised.
-    tj.preload_programs(["0" * 64, *used]).join()
+    # Unknown keys (another version's programs) and what is not a key are
+    # skipped, nothing raised.
+    tj.preload_programs(["0" * 64, "../" + used[0], "x\0y", 7, *used]).join()
     for path in cache_dir.glob("*.program"):
         path.unlink()
     # Served from memory: nothing traced, nothing compiled (a compile would be stored).
@@ -225,3 +226,11 @@ def test_preloaded_programs_are_served_from_memory(cache_dir):
     assert float(_halved_jit(4.0, mode="half")) == 2.0
     assert not list(cache_dir.glob("*.program"))
     assert tj.used_programs() == used
+
+
+def test_the_stamp_covers_the_packages_named():
+    assert tj.program_cache_stamp() == tj.program_cache_stamp()
+    assert tj.program_cache_stamp() != tj.program_cache_stamp("terrajax_app")
+    with jax.enable_x64(not jax.config.jax_enable_x64):  # the calling thread's float64 mode
+        other = tj.program_cache_stamp()
+    assert other != tj.program_cache_stamp()
