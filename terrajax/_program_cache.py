@@ -34,6 +34,10 @@ budget (`set_program_cache(max_bytes=)`): after each write the least
 recently used programs (a load refreshes a file's time) are deleted until
 it fits, so an edited or upgraded terrajax, whose keys all change, does not
 grow it without bound (the report's programs are ~28 MB per version).
+A process can list the programs it used (`used_programs`) and a later one
+load them ahead of its calls on a background thread (`preload_programs`;
+`program_cache_stamp` tells whether a saved list belongs to the code and
+JAX that run).
 
 References:
     JAX documentation, "Ahead-of-time lowering and compilation" and
