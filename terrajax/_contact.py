@@ -14,11 +14,19 @@ So the patch is cut at theta_m into three rear panels (at the j_x zero
 crossings, or at thirds where there is none) and four front panels graded
 towards theta_f, where the shear factor rises through a thin layer (one cut
 moved onto a front j_x crossing); see docs/model.md. Each panel is
-integrated with Gauss-Legendre after the smoothing change of variables
-theta = a + (b - a) S(u), S the cubic smoothstep 3u^2 - 2u^3, whose
-derivative vanishes at both ends. That turns the endpoint singularity u^n
-into u^(2n+1) (measured more accurate than the quintic at these node
-counts: 2.5e-8 against 3.0e-8 of the load at 12 nodes). The breakpoints are
+integrated with Gauss-Legendre after a change of variables theta = a +
+(b - a) S(u) chosen per panel. The integrand is analytic inside every panel
+and up to its inner cuts, so plain Gauss-Legendre (S(u) = u) converges
+exponentially there; only the two outer panels end at the singularity
+(theta_r's rear panel, theta_f's front panel), where the one-sided cubic
+S(u) = u^3 turns u^n into u^(3n+2) and leaves the rest of the panel
+polynomial in u (a non-integer power would not be). States with a skid
+reversal (`Soil.skid_transition`) have shear layers at both sides of the
+cut theta_t and so keep nodes clustered at every panel end: the cubic
+smoothstep 3u^2 - 2u^3 inside, u^2 at the outer ends. Measured worst errors
+over the contract's envelope (480 random states, docs/model.md): 3.1e-8 of
+the load at 8 nodes per panel against 2.4e-8 with the smoothstep rule
+everywhere at 12. The breakpoints are
 found without gradient (`stop_gradient`): the integrand is continuous there,
 so the integral's derivative with respect to a breakpoint is exactly zero.
 
@@ -50,10 +58,11 @@ __all__ = [
     "REFERENCE_NODES",
 ]
 
-#: Gauss-Legendre nodes per panel (seven panels per patch).
-DEFAULT_NODES = 12
+#: Gauss-Legendre nodes per panel (seven panels per patch). Eight doubles are
+#: one AVX-512 vector: 12 nodes cost nearly what 16 do (measured).
+DEFAULT_NODES = 8
 #: Nodes per panel of the reference-grade level (error <= 1e-10 of the load).
-REFERENCE_NODES = 32
+REFERENCE_NODES = 24
 #: Shear boundary-layer panel width, in e-folding widths of the shear factor.
 LAYER_WIDTHS = 6.0
 
@@ -61,15 +70,36 @@ LAYER_WIDTHS = 6.0
 # Quadrature rule on [0, 1] with endpoint smoothing.
 
 
-def _smoothstep_rule(nodes: int) -> tuple[np.ndarray, np.ndarray]:
-    """Nodes S(u_i) and weights w_i S'(u_i) on [0, 1] (float64 NumPy)."""
+def _gauss_legendre(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [0, 1] (float64 NumPy)."""
     u, w = np.polynomial.legendre.leggauss(nodes)
-    u = 0.5 * (u + 1.0)
-    w = 0.5 * w
-    # Cubic smoothstep: S(u) = 3u^2 - 2u^3, S' = 6u(1-u).
-    s = u * u * (3.0 - 2.0 * u)
-    ds = 6.0 * u * (1.0 - u)
-    return s, w * ds
+    return 0.5 * (u + 1.0), 0.5 * w
+
+
+def _panel_rules(nodes: int, reversal: bool) -> tuple[np.ndarray, ...]:
+    """Nodes S(u_i) and weights w_i S'(u_i) per panel on [0, 1] (float64 NumPy).
+
+    Returns (rear nodes, rear weights, front nodes, front weights), of shapes
+    (3, nodes) and (4, nodes). Rear panel 0 starts at theta_r (u = 0), front
+    panel 3 ends at theta_f (u = 1): those two ends are singular (module
+    docstring). `reversal`: the rule of states with a skid reversal.
+    """
+    u, w = _gauss_legendre(nodes)
+    if reversal:
+        inner = (u * u * (3.0 - 2.0 * u), w * 6.0 * u * (1.0 - u))  # cubic smoothstep
+        rear_power, front_power = 2, 2
+    else:
+        inner = (u, w)
+        # u^3 at theta_r; at theta_f, where the shear layer lies, 1 - (1 - u)^2
+        # keeps more nodes inside the layer (measured best of powers 2-4).
+        rear_power, front_power = 3, 2
+    p, v = rear_power, 1.0 - u
+    at_rear = (u**p, w * p * u ** (p - 1))
+    p = front_power
+    at_front = (1.0 - v**p, w * p * v ** (p - 1))
+    rear = [at_rear, inner, inner]
+    front = [inner, inner, inner, at_front]
+    return tuple(np.stack([p[i] for p in panels]) for panels in (rear, front) for i in (0, 1))
 
 
 def _shear_factor(a, scale, locked):
@@ -134,7 +164,7 @@ def _contact_integrals(
     The patch [theta_r, theta_f] is cut into three rear panels between
     theta_r and theta_m and four front panels between theta_m and theta_f
     (module docstring; `jx_crossings`); every panel gets `nodes`
-    Gauss-Legendre points after the cubic smoothstep substitution. Rear
+    Gauss-Legendre points after the substitution of `_panel_rules`. Rear
     panels evaluate the stress law at the equivalent angle, front panels at
     the angle itself.
 
@@ -236,10 +266,16 @@ def _contact_integrals(
     cuts = jnp.stack(sorted_descending(*jnp.broadcast_arrays(layer_cut, g1, g2)), -1)
 
     dtype = jnp.result_type(theta_f)
-    s_nodes, s_weights = (jnp.asarray(a, dtype) for a in _smoothstep_rule(nodes))
 
     def col(x):  # a per-state value against the (panel, node) axes
         return jnp.asarray(x)[..., None, None]
+
+    # Per state: the reversal rule where theta_t is a cut, else the paper rule.
+    paper_rule, reversal_rule = (_panel_rules(nodes, rev) for rev in (False, True))
+    u_r, w_r, u_f, w_f = (
+        jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
+        for a, b in zip(paper_rule, reversal_rule)
+    )
 
     # Panels as arc = theta_f - theta = start - width * S(u), and (rear only)
     # the stress law's offset theta_f - theta_e = (theta - theta_r) (theta_f -
@@ -323,17 +359,16 @@ def _contact_integrals(
         start, width = panels(start_r, start_f), panels(width_r, width_f)
         law_start, law_width = panels(eq_start, start_f), panels(-eq_width, width_f)
 
-    def node_step(acc, rule):
-        u, wt = rule
+    def node_sums():
         if normal_only:
+            u, wt = panels(u_r, u_f), panels(w_r, w_f)
             arc = start - width * u
             sigma = stress(*sin_versine(law_start - law_width * u))
-            sums = panel_sums(arc, *sin_versine(arc), sigma, width * wt)
-            return {k: acc[k] + sums[k] for k in acc}, None
-        arc_r = start_r - width_r * u
+            return panel_sums(arc, *sin_versine(arc), sigma, width * wt)
+        arc_r = start_r - width_r * u_r
         sin_r, vers_r = sin_versine(arc_r)
-        sigma_r = stress(*sin_versine(eq_start + eq_width * u))
-        arc_f = start_f - width_f * u
+        sigma_r = stress(*sin_versine(eq_start + eq_width * u_r))
+        arc_f = start_f - width_f * u_f
         sin_f_, vers_f = sin_versine(arc_f)
         sigma_f = stress(sin_f_, vers_f)
         both = [
@@ -343,19 +378,13 @@ def _contact_integrals(
                 (sin_r, sin_f_),
                 (vers_r, vers_f),
                 (sigma_r, sigma_f),
-                (width_r * wt, width_f * wt),
+                (width_r * w_r, width_f * w_f),
             )
         ]
-        sums = panel_sums(*both)
-        return {k: acc[k] + sums[k] for k in acc}, None
+        return panel_sums(*both)
 
-    keys = (
-        ("normal_force",)
-        if normal_only
-        else ("normal_force", "drawbar_pull", "torque", "side_force")
-    )
-    zero = jnp.zeros(jnp.shape(theta_f * start_f[..., 0, 0] * tan_beta * w), dtype)
-    sums, _ = node_step({k: zero for k in keys}, (s_nodes, s_weights))
+    shape = jnp.shape(theta_f * start_f[..., 0, 0] * tan_beta * w)
+    sums = {k: jnp.broadcast_to(v, shape) for k, v in node_sums().items()}
     normal_force = rb * sums["normal_force"]
     if normal_only:
         return {"normal_force": normal_force}

@@ -306,14 +306,21 @@ def _closed_form_normal_only(soil, wheel, h, slip):
     return scale * (fx_front + fx_rear), scale * (fz_front + fz_rear)
 
 
-def test_shear_vanishes_without_cohesion_and_friction():
+#: The integrands are analytic here (n = 1). Measured worst: 6.9e-11 at 8
+#: nodes (the graded end panels raise their polynomial degree), 9.8e-12 at 24
+#: (F_x keeps a shear of order tan(1e-12) that the closed form leaves out).
+CLOSED_FORM_RTOL = {tj.DEFAULT_NODES: 2e-10, tj.REFERENCE_NODES: 3e-11}
+
+
+@pytest.mark.parametrize("nodes", [tj.DEFAULT_NODES, tj.REFERENCE_NODES])
+def test_shear_vanishes_without_cohesion_and_friction(nodes):
     soil = REGOLITH.replace(c=0.0, phi=1e-12, n=1.0)
     for slip, h in [(0.3, 0.012), (-0.6, 0.02), (1.0, 0.03)]:
-        f = tj.forces_at_sinkage(soil, PAPER_WHEEL, h, slip, 0.2)
+        f = tj.forces_at_sinkage(soil, PAPER_WHEEL, h, slip, 0.2, nodes=nodes)
         fx, fz = _closed_form_normal_only(soil, PAPER_WHEEL, h, slip)
         assert abs(float(f.torque)) < 1e-9 * float(f.normal_force) * 0.09
-        assert float(f.drawbar_pull) == pytest.approx(fx, rel=1e-11)
-        assert float(f.normal_force) == pytest.approx(fz, rel=1e-11)
+        assert float(f.drawbar_pull) == pytest.approx(fx, rel=CLOSED_FORM_RTOL[nodes])
+        assert float(f.normal_force) == pytest.approx(fz, rel=CLOSED_FORM_RTOL[nodes])
 
 
 def test_bulldozing_zero_at_zero_slip_angle_only():
@@ -580,10 +587,10 @@ def _extended_cases(count=60, seed=1212):
 
 
 #: Measured limits with a skid reversal near a locked wheel (-1 < s < -0.9,
-#: skid_transition > 0): the shear layers at theta_f and below theta_t share
-#: the three front cuts (worst seen 1.4e-6 of the load at 12 nodes, 1.1e-10
-#: at 32).
-REVERSAL_NEAR_LOCKED_TOL = {tj.DEFAULT_NODES: 2e-6, tj.REFERENCE_NODES: 1e-9}
+#: skid_transition > 0): the shear layers at theta_f and on both sides of
+#: theta_t share the three front cuts (worst seen on 120 such random states:
+#: 1.0e-4 of the load at 8 nodes, 2.8e-9 at 24; 4.5e-6 at 12, 1.6e-10 at 32).
+REVERSAL_NEAR_LOCKED_TOL = {tj.DEFAULT_NODES: 2e-4, tj.REFERENCE_NODES: 5e-9}
 
 
 @pytest.mark.parametrize("nodes", [tj.DEFAULT_NODES, tj.REFERENCE_NODES])

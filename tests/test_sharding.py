@@ -66,11 +66,11 @@ def test_sweep_sharded_over_4_devices_matches_single_device():
     out = _run_4_devices()
     assert out["num_shards"] == 4
     for name in ("four", "default"):
-        for key in ("status", "sinkage"):
-            np.testing.assert_array_equal(out[name][key], out["one"][key], err_msg=key)
-        # Forces agree to rounding (XLA may vectorise the per-device programs
-        # differently, reordering the quadrature sums): 1e-12 relative.
-        for key in ("drawbar_pull", "side_force", "torque"):
+        np.testing.assert_array_equal(out[name]["status"], out["one"]["status"])
+        # Sinkages and forces agree to rounding (XLA may vectorise the
+        # per-device programs differently, reordering the quadrature sums, the
+        # solve's F_z included): 1e-12 relative.
+        for key in ("sinkage", "drawbar_pull", "side_force", "torque"):
             a, b = np.asarray(out[name][key]), np.asarray(out["one"][key])
             np.testing.assert_allclose(
                 a, b, rtol=1e-12, atol=1e-12 * np.max(np.abs(b)), err_msg=f"{name} {key}"
