@@ -56,9 +56,10 @@ BRAKING_FREE: tuple[str, ...] = ("n1_skid", "front_bulldozing")
 DEFAULT_STARTS = 4
 #: The same with a skid field free: the initial soil and one copy per row of the
 #: 16-row sign design of a 9-10 parameter free set. The skid-sinkage x heap-height
-#: cost surface is rugged: on the CMU smooth log (all slips, rows equal) the four
-#: default starts end at final costs 22.6-97.8 (8.7 % RMS), and 2 of 16 starts reach
-#: the 18.7 minimum (7.6 %; docs/fitting.md, "Extensions on real data").
+#: cost surface is rugged: on the CMU smooth log (all slips, rows equal) 2 of these
+#: 16 starts reached the 18.7 minimum (7.6 % RMS) up to session 10 and none since
+#: session 11's quadrature (best 28.0, 12.7 %; docs/fitting.md, "Extensions on real
+#: data"), against 4 starts ending at 22.6-97.8 before.
 BRAKING_STARTS = 16
 
 
