@@ -320,7 +320,7 @@ def fit_core(u_starts, scales, base, rows: Rows, gravity, ctl: Controls, cfg: Co
     )
 
 
-fit_core_jit = tj.jit(fit_core, static_argnames="cfg")
+fit_core_jit = tj.jit(fit_core, latency_bound=True, static_argnames="cfg")
 
 
 def fit_batch(

@@ -28,7 +28,11 @@ results equal to ~1e-16 relative (the same IEEE operations, less optimised
 code). Calls after those run a program compiled for throughput, so a loop of
 many top-level calls pays the slower code for at most `LATENCY_CALLS` of
 them, then one full compile (the tiers of a JIT). `set_compile_mode` fixes
-either tier ("latency", "throughput") instead of this "auto" rule.
+either tier ("latency", "throughput") instead of this "auto" rule. Since
+session 11 `wheel_forces`, `sweep` and `fitting.fit_soil` are latency-bound
+too: the report's cold run went from 34.2 to 29.4 s (fit 6.1 -> 4.5 s,
+sweep 5.2 -> 3.0 s, the figure curves' wheel forces 2.0 s less), its warm
+run from 5.1 to 5.6 s (the fit's -O0 code, 0.5 -> 1.7 s).
 """
 
 from __future__ import annotations
@@ -83,7 +87,7 @@ _mode = ["auto"]
 
 
 def set_compile_mode(mode: str) -> str:
-    """How latency-bound entry points (`max_slope`, `operating_point`, `required_torque`) compile.
+    """How latency-bound entry points (`max_slope`, `wheel_forces`, `fit_soil`, ...) compile.
 
     Args:
         mode: "auto" (the default: the first `LATENCY_CALLS` top-level calls

@@ -289,7 +289,9 @@ def unchecked_wheel_forces(
     )
 
 
-wheel_forces_jit = jit(unchecked_wheel_forces, static_argnames=("nodes", "chunk"))
+wheel_forces_jit = jit(
+    unchecked_wheel_forces, latency_bound=True, static_argnames=("nodes", "chunk")
+)
 
 
 def wheel_forces(

@@ -136,7 +136,7 @@ def _blocks_in_place(fn, total, chunk):
     return jax.lax.fori_loop(0, blocks, body, init)
 
 
-_sweep_jit = jit(_sweep_flat, static_argnames=("chunk", "nodes", "num_devices"))
+_sweep_jit = jit(_sweep_flat, latency_bound=True, static_argnames=("chunk", "nodes", "num_devices"))
 
 
 def sweep(
