@@ -11,7 +11,7 @@ Candidates, timed interleaved in one process on the same random states:
   count chosen in this run as the smallest that meets the default level's
   1e-7 on the SciPy subset ("numpy_f64_default"), and with its own default
   of 22 nodes (reference grade, "numpy_f64_reference");
-* `benchmarks.baselines.scipy_wheel_forces_pointwise`: per-state Python loop
+* `benchmarks.baseline_scipy.scipy_wheel_forces_pointwise`: per-state Python loop
   over scipy quad (epsrel 1e-10) + brentq (host CPU), on a subset.
 
 Accuracy: the SciPy results on the subset are the reference; each candidate
@@ -110,7 +110,8 @@ def run(
 
     import terrajax as tj
 
-    from .baselines import numpy_wheel_forces, scipy_wheel_forces_pointwise
+    from .baseline_scipy import scipy_wheel_forces_pointwise
+    from .baselines import numpy_wheel_forces
 
     n = n_states or (256 if quick else 65536)
     n_sp = n_scipy or (2 if quick else 16)

@@ -15,9 +15,9 @@ minus a warm call of the same shape):
   compile, >= 20x SciPy at the same final cost, 100-log batch <= 10 s.
 * ``jacobian``: one chunk's Jacobian by `jax.jacfwd` (what the fit uses)
   against `jax.linearize` + `vmap` of the linear map.
-* ``memory``: 1e3, 1e4 and 1e5-row logs, each fitted in a fresh process
-  (peak RSS from `getrusage`), 1 start and a fixed number of iterations
-  (``--iters``, default 2; compile = a 1-iteration first call minus one
+* ``memory`` (`benchmarks.bench_fit_memory`): 1e3, 1e4 and 1e5-row logs,
+  each fitted in a fresh process (peak RSS from `getrusage`), 1 start and a
+  fixed number of iterations (``--iters``, default 2; compile = a 1-iteration first call minus one
   iteration) so that the time per iteration and the memory
   bound are measured without waiting for convergence. Issue 14 target: a
   100,000-row log within 1.5 GB peak RSS.
@@ -40,13 +40,13 @@ import json
 import math
 import os
 import statistics
-import subprocess
-import sys
 import time
 import warnings
 
 import jax
 import numpy as np
+
+from benchmarks.bench_fit_memory import memory
 
 FREE = ("c", "phi", "kphi", "n", "kx0", "kx1", "ky0", "ky1")
 
@@ -276,93 +276,6 @@ def jacobian(quick: bool = False) -> dict:
     return out
 
 
-def _rows_worker(n_rows: int, iters: int, chunk: int) -> dict:
-    """Fit an n-row log in this process; time and peak RSS (run as a subprocess)."""
-    import resource
-
-    import fitting
-
-    warnings.simplefilter("ignore")
-    with jax.enable_x64(True):
-        true, wheel, _, start = _problem(0)
-        rng = np.random.default_rng(0)
-        slips = rng.uniform(0.0, 0.8, n_rows)
-        angles = rng.uniform(0.0, np.deg2rad(30.0), n_rows)
-        loads = rng.uniform(40.0, 70.0, n_rows)
-        log = fitting.synthesize(true, wheel, slips, angles, loads, noise=0.02, grid=False)
-        rss_data = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        opts = fitting.FitOptions(starts=1, chunk_size=chunk)
-        # max_iter is traced: the second call reuses the first call's compilation.
-        t = time.perf_counter()
-        fitting.fit_soil(log, start, FREE, None, opts, max_iter=1)
-        first = time.perf_counter() - t
-        t = time.perf_counter()
-        res = fitting.fit_soil(log, start, FREE, None, opts, max_iter=iters)
-        warm = time.perf_counter() - t
-    per_it = warm / res.iterations
-    return dict(
-        rows=n_rows,
-        chunk=chunk,
-        iterations=res.iterations,
-        first_call_s=first,
-        run_s=warm,
-        compile_s=first - per_it,
-        per_iteration_s=per_it,
-        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        rss_after_data_mb=rss_data,
-        cost=res.cost,
-    )
-
-
-def memory(quick: bool = False, iters: int = 2, chunk: int = 256, sizes=None) -> list[dict]:
-    """1e3, 1e4, 1e5 rows (or `sizes`), one fresh process each."""
-    if sizes is None:
-        sizes = (1000, 10_000) if quick else (1000, 10_000, 100_000)
-    out = []
-    print(
-        f"memory: 1 start, {iters} iterations, chunk {chunk} rows, one process per size "
-        "(compile = first 1-iteration call - one iteration)"
-    )
-    print(
-        f"  {'rows':>7s} {'compile s':>9s} {'run s':>8s} {'s/iter':>8s} {'peak RSS MB':>11s} "
-        f"{'RSS after data MB':>17s}"
-    )
-    for n in sizes:
-        env = dict(
-            os.environ,
-            PYTHONPATH=os.pathsep.join(
-                [
-                    os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                    os.environ.get("PYTHONPATH", ""),
-                ]
-            ),
-        )
-        p = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "benchmarks.bench_fit",
-                "--rows-worker",
-                str(n),
-                "--iters",
-                str(iters),
-                "--chunk",
-                str(chunk),
-            ],
-            capture_output=True,
-            text=True,
-            env=env,
-            check=True,
-        )
-        r = json.loads(p.stdout.strip().splitlines()[-1])
-        out.append(r)
-        print(
-            f"  {n:7d} {r['compile_s']:9.1f} {r['run_s']:8.2f} {r['per_iteration_s']:8.3f} "
-            f"{r['peak_rss_mb']:11.0f} {r['rss_after_data_mb']:17.0f}"
-        )
-    return out
-
-
 def polish(quick: bool = False) -> dict:
     """Default multi-start fit vs the previous scheme on the CMU braking log."""
     jax.config.update("jax_enable_x64", True)
@@ -423,13 +336,9 @@ if __name__ == "__main__":
     )
     ap.add_argument("--iters", type=int, default=2)
     ap.add_argument("--chunk", type=int, default=256)
-    ap.add_argument("--rows-worker", type=int, default=0)
     ap.add_argument("--sizes", help="comma-separated row counts for --part memory")
     ap.add_argument("--json", help="write the measurements here")
     a = ap.parse_args()
-    if a.rows_worker:
-        print(json.dumps(_rows_worker(a.rows_worker, a.iters, a.chunk)))
-        sys.exit(0)
     if a.part == "all":
         result = run(a.quick)
     elif a.part == "memory":

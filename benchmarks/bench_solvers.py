@@ -24,8 +24,8 @@ bracket and tolerances for both candidates:
   (ftol 1e-12, xtol 1e-11, gtol 1e-10, 100 steps) vs
   `optimistix.LevenbergMarquardt` (rtol = atol = 1e-8, 100 steps: the two
   stop on different tests, and 1e-8 is the loosest that reaches the same
-  final cost, see `LM_OPTX_TOL`); the final cost of both is reported so the
-  comparison is at equal quality.
+  final cost, see `benchmarks.bench_solvers_fit.LM_OPTX_TOL`); the final
+  cost of both is reported so the comparison is at equal quality.
 
 Compile is measured apart from run: `jax.jit(fn).lower(args)` (trace and
 lower) and `.compile()` (XLA) are timed separately, each time on a freshly
@@ -50,111 +50,18 @@ operating_point,sinkage_root,soil_fit]`` or ``python -m benchmarks run
 from __future__ import annotations
 
 import math
-import statistics
 import sys
-import time
 import warnings
 
 import jax
 
-from benchmarks._common import block, interleaved, print_table, summarize
+from benchmarks._compare import compare, round_ratio
+from benchmarks.bench_solvers_fit import soil_fit
 
 RESIDUAL_TOL = 1e-10  # terrajax.solvers' residual_tolerance(float64)
 ROOT_TOL = 1e-10  # bracket / step width of the scalar roots, in u = h / r
 U_LO, U_HI = 1e-12, 1.0 - 1e-6
 U_START = 0.2  # Newton's start in u (the bracket's candidates need none)
-#: optimistix LM's rtol = atol: the loosest of 1e-10, 1e-8, 1e-6, 1e-5, 1e-4 whose
-#: final cost on this log equals the 1e-10 run's to 1e-14 relative (measured: 65,
-#: 52, 45, 41, 37 steps; cost 98.51600141607928, ...7926, ...9485, ...80336,
-#: ...66459517).
-LM_OPTX_TOL = 1e-8
-
-
-def _compile_rounds(builders: dict, args: tuple, rounds: int) -> tuple[dict, dict]:
-    """Compile every candidate `rounds` times, interleaved, from cold caches.
-
-    Args:
-        builders: name -> zero-argument callable returning a fresh function of `args`.
-
-    Returns:
-        (name -> {"lower": [s], "compile": [s], "total": [s]}, name -> compiled).
-    """
-    times = {k: {"lower": [], "compile": [], "total": []} for k in builders}
-    compiled = {}
-    for _ in range(rounds):
-        for name, build in builders.items():
-            jax.clear_caches()
-            fn = build()
-            t0 = time.perf_counter()
-            lowered = jax.jit(fn).lower(*args)
-            t1 = time.perf_counter()
-            compiled[name] = lowered.compile()
-            t2 = time.perf_counter()
-            times[name]["lower"].append(t1 - t0)
-            times[name]["compile"].append(t2 - t1)
-            times[name]["total"].append(t2 - t0)
-    return times, compiled
-
-
-def _round_ratio(a: list[float], b: list[float]) -> float:
-    """Median over rounds of a_i / b_i."""
-    return statistics.median(x / y for x, y in zip(a, b, strict=True))
-
-
-def _compare(
-    title: str, builders: dict, args: tuple, quick: bool, budget_s: float, base: str
-) -> dict:
-    """Compile and run every candidate; timings, ratios to `base`, and results."""
-    rounds = 1 if quick else 3
-    ctimes, compiled = _compile_rounds(builders, args, rounds)
-    results = {k: block(c(*args)) for k, c in compiled.items()}  # warm-up, and the answer
-    run = interleaved(
-        {k: (lambda c=c: block(c(*args))) for k, c in compiled.items()},
-        repeats=5 if quick else 21,
-        budget_s=budget_s,
-    )
-    out = {"candidates": {}}
-    for name in builders:
-        ct = ctimes[name]
-        entry = dict(
-            lower_s=summarize(ct["lower"]),
-            compile_s=summarize(ct["compile"]),
-            total_compile_s=summarize(ct["total"]),
-            run_s=run[name],
-        )
-        if name != base:
-            entry["compile_ratio"] = _round_ratio(ct["total"], ctimes[base]["total"])
-            entry["run_ratio"] = _round_ratio(run[name]["times"], run[base]["times"])
-        out["candidates"][name] = entry
-    rows = []
-    for name, e in out["candidates"].items():
-        rows.append(
-            [
-                name,
-                e["lower_s"]["median"],
-                e["compile_s"]["median"],
-                e["total_compile_s"]["median"],
-                e["run_s"]["median"] * 1e3,
-                f"{e['run_s']['rel_iqr']:.0%}",
-                "1" if name == base else f"{e['compile_ratio']:.2f}",
-                "1" if name == base else f"{e['run_ratio']:.2f}",
-            ]
-        )
-    print_table(
-        title,
-        [
-            "candidate",
-            "trace+lower s",
-            "XLA s",
-            "compile s",
-            "run ms",
-            "run IQR",
-            "compile x",
-            "run x",
-        ],
-        rows,
-    )
-    return out, results
 
 
 def _operating_point(quick: bool, budget_s: float) -> dict:
@@ -204,7 +111,7 @@ def _operating_point(quick: bool, budget_s: float) -> dict:
 
         return solve
 
-    out, res = _compare(
+    out, res = compare(
         "operating point (2x2 dense Newton, 4 wheels): optimistix / terrajax",
         {"terrajax dense_newton": ours, "optimistix Newton": theirs},
         (x0,),
@@ -302,7 +209,7 @@ def _sinkage_root(quick: bool, budget_s: float) -> dict:
 
     bisection = optx_solver(optx.Bisection(rtol=ROOT_TOL, atol=ROOT_TOL), 0.5 * (U_LO + U_HI))
     newton = optx_solver(optx.Newton(rtol=ROOT_TOL, atol=ROOT_TOL), U_START)
-    out, res = _compare(
+    out, res = compare(
         f"scalar bracketed root (sinkage of {n} wheels): optimistix / terrajax",
         {
             "terrajax bracketed_root": ours,
@@ -326,12 +233,12 @@ def _sinkage_root(quick: bool, budget_s: float) -> dict:
     # Like for like: optimistix Newton against terrajax's Newton, per round.
     nt = out["candidates"]["terrajax dense_newton"]["run_s"]["times"]
     no = out["candidates"]["optimistix Newton"]
-    no["run_ratio_vs_dense_newton"] = _round_ratio(no["run_s"]["times"], nt)
+    no["run_ratio_vs_dense_newton"] = round_ratio(no["run_s"]["times"], nt)
     ct = [
         out["candidates"][k]["total_compile_s"]["times"]
         for k in ("optimistix Newton", "terrajax dense_newton")
     ]
-    no["compile_ratio_vs_dense_newton"] = _round_ratio(*ct)
+    no["compile_ratio_vs_dense_newton"] = round_ratio(*ct)
     print(
         "  max |F_z/W - 1|: "
         + ", ".join(f"{k} {c['max_abs_residual']:.1e}" for k, c in out["candidates"].items())
@@ -345,107 +252,6 @@ def _sinkage_root(quick: bool, budget_s: float) -> dict:
     print(
         f"  optimistix Newton / terrajax dense_newton: compile "
         f"{no['compile_ratio_vs_dense_newton']:.2f}, run {no['run_ratio_vs_dense_newton']:.2f}"
-    )
-    return out
-
-
-def _soil_fit(quick: bool, budget_s: float) -> dict:
-    import jax.numpy as jnp
-    import optimistix as optx
-
-    import fitting
-    import terrajax as tj
-
-    from benchmarks.bench_fit import FREE, _problem
-
-    _, wheel, logs, start = _problem(1)
-    log = logs[0]
-    sc = fitting.residual_scales(log)
-    data = {
-        k: jnp.asarray(v)
-        for k, v in dict(
-            load=log.load,
-            slip=log.slip,
-            angle=log.slip_angle,
-            dp=log.drawbar_pull,
-            sf=log.side_force,
-            dp_scale=sc.drawbar_pull,
-            sf_scale=sc.side_force,
-        ).items()
-    }
-    # The transforms of bench_fit's SciPy baseline: phi logistic on (0, pi/2), others log.
-    u0 = jnp.asarray(
-        [
-            math.log(float(start.phi) / (0.5 * math.pi - float(start.phi)))
-            if f == "phi"
-            else math.log(float(getattr(start, f)))
-            for f in FREE
-        ]
-    )
-
-    def residuals(u):
-        soil = start.replace(
-            **{
-                f: 0.5 * math.pi * jax.nn.sigmoid(v) if f == "phi" else jnp.exp(v)
-                for f, v in zip(FREE, u, strict=True)
-            }
-        )
-        out = tj.kernels.wheel_forces(soil, wheel, data["load"], data["slip"], data["angle"])
-        return jnp.concatenate(
-            [
-                (out.drawbar_pull - data["dp"]) / data["dp_scale"],
-                (out.side_force - data["sf"]) / data["sf_scale"],
-            ]
-        )
-
-    def ours():
-        def solve(u0):
-            sol = tj.solvers.levenberg_marquardt(
-                tj.solvers.residual_normal_equations(residuals),
-                u0,
-                max_steps=100,
-                ftol=1e-12,
-                xtol=1e-11,
-                gtol=1e-10,
-            )
-            return sol.x, sol.cost, sol.steps, sol.status
-
-        return solve
-
-    def theirs():
-        def solve(u0):
-            solver = optx.LevenbergMarquardt(rtol=LM_OPTX_TOL, atol=LM_OPTX_TOL)
-            sol = optx.least_squares(
-                lambda u, _: residuals(u), solver, u0, max_steps=100, throw=False
-            )
-            r = residuals(sol.value)
-            return sol.value, 0.5 * jnp.sum(r * r), sol.stats["num_steps"], sol.result._value
-
-        return solve
-
-    out, res = _compare(
-        f"soil fit ({int(log.n_rows)} rows, {len(FREE)} free, LM): optimistix / terrajax",
-        {"terrajax levenberg_marquardt": ours, "optimistix LevenbergMarquardt": theirs},
-        (u0,),
-        quick,
-        budget_s,
-        "terrajax levenberg_marquardt",
-    )
-    for k, (u, cost, steps, status) in res.items():
-        out["candidates"][k].update(
-            cost=float(cost), steps=int(steps), status=int(status), u=[float(v) for v in u]
-        )
-    (ua, ca, *_), (ub, cb, *_) = res.values()
-    out["max_abs_u_difference"] = float(jnp.max(jnp.abs(ua - ub)))
-    out["cost_difference"] = float(cb - ca)
-    out["rows"] = int(log.n_rows)
-    print(
-        "  final cost: "
-        + ", ".join(
-            f"{k} {c['cost']:.16g} ({c['steps']} steps, status {c['status']})"
-            for k, c in out["candidates"].items()
-        )
-        + f"; max |u difference| {out['max_abs_u_difference']:.1e} (log-parameters)"
     )
     return out
 
@@ -493,7 +299,7 @@ def run(quick: bool = False, budget_s: float = 90.0, parts=None) -> dict:
         "quick": quick,
         "compile_rounds": 1 if quick else 3,
     }
-    table = dict(operating_point=_operating_point, sinkage_root=_sinkage_root, soil_fit=_soil_fit)
+    table = dict(operating_point=_operating_point, sinkage_root=_sinkage_root, soil_fit=soil_fit)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

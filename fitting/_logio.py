@@ -52,11 +52,9 @@ import csv
 import dataclasses
 import math
 import os
-import tomllib
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -73,96 +71,12 @@ from ._logtypes import (
     LogMeta,
     WheelLog,
 )
+from ._sidecar import grouser_geometry, read_sidecar, sidecar_path, wheel_geometry
 
 __all__ = ["load_log", "out_of_domain_rows", "format_lines", "DOMAIN_MODES"]
 
 # --------------------------------------------------------------------------
 # reading
-
-
-def _sidecar_path(path: Path) -> Path:
-    return path.with_suffix(".toml")
-
-
-def _read_sidecar(path: Path) -> dict[str, Any]:
-    side = _sidecar_path(path)
-    if not side.exists():
-        return {}
-    try:
-        with open(side, "rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise LogError(side, [(None, None, f"invalid TOML: {e}")]) from e
-
-
-def _geometry(
-    path: Path, sidecar: Mapping[str, Any], radius: float | None, width: float | None
-) -> tuple[float, float]:
-    side = _sidecar_path(path)
-    problems: list[tuple[int | None, str | None, str]] = []
-    values = {}
-    for arg_name, key, arg in (("radius", "radius_m", radius), ("width", "width_m", width)):
-        if arg is not None:
-            value, origin = arg, f"argument {arg_name}="
-        elif key in sidecar:
-            value, origin = sidecar[key], f"{side.name} key {key}"
-        else:
-            problems.append(
-                (
-                    None,
-                    key,
-                    f"wheel {arg_name} not given: pass {arg_name}= (m) or put "
-                    f"'{key} = ...' in the sidecar {side}"
-                    + ("" if side.exists() else " (which does not exist)"),
-                )
-            )
-            continue
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-            problems.append((None, key, f"{origin}: expected a number (m), got {value!r}"))
-            continue
-        value = float(value)
-        if not math.isfinite(value) or value <= 0.0:
-            problems.append(
-                (None, key, f"{origin}: must be a positive finite length (m), got {value!r}")
-            )
-            continue
-        values[arg_name] = value
-    if problems:
-        raise LogError(path, problems)
-    return values["radius"], values["width"]
-
-
-def _grousers(path: Path, sidecar: Mapping[str, Any], radius: float) -> tuple[float, int]:
-    """Sidecar ``grouser_height_m`` (m, in [0, radius)) and ``grouser_count`` (int >= 0)."""
-    side = _sidecar_path(path)
-    problems: list[tuple[int | None, str | None, str]] = []
-    height = sidecar.get("grouser_height_m", 0.0)
-    count = sidecar.get("grouser_count", 0)
-    if (
-        isinstance(height, bool)
-        or not isinstance(height, (int, float))
-        or not math.isfinite(height)
-        or not 0.0 <= height < radius
-    ):
-        problems.append(
-            (
-                None,
-                "grouser_height_m",
-                f"{side.name} key grouser_height_m: must be "
-                f"a length in [0, radius = {radius}) m, got {height!r}",
-            )
-        )
-    if isinstance(count, bool) or not isinstance(count, int) or count < 0:
-        problems.append(
-            (
-                None,
-                "grouser_count",
-                f"{side.name} key grouser_count: must be a whole number >= 0, got {count!r}",
-            )
-        )
-    if problems:
-        raise LogError(path, problems)
-    return float(height), int(count)
 
 
 def _parse_float(text: str) -> float | None:
@@ -276,12 +190,12 @@ def load_log(
 
 def _read_log(path: Path, radius: float | None, width: float | None) -> WheelLog:
     """`load_log` without the domain check: every valid row, with its line."""
-    sidecar = _read_sidecar(path)
-    wheel_radius, wheel_width = _geometry(path, sidecar, radius, width)
-    grouser_height, grouser_count = _grousers(path, sidecar, wheel_radius)
+    sidecar = read_sidecar(path)
+    wheel_radius, wheel_width = wheel_geometry(path, sidecar, radius, width)
+    grouser_height, grouser_count = grouser_geometry(path, sidecar, wheel_radius)
     name = sidecar.get("name", path.stem)
     if not isinstance(name, str):
-        raise LogError(_sidecar_path(path), [(None, "name", f"expected a string, got {name!r}")])
+        raise LogError(sidecar_path(path), [(None, "name", f"expected a string, got {name!r}")])
 
     problems: list[tuple[int | None, str | None, str]] = []
     with open(path, newline="", encoding="utf-8-sig") as f:

@@ -9,12 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from ._logtypes import _ARRAY_FIELDS, _OPTIONAL_VALUES, _STD_COLUMNS, WheelLog, WheelLogBatch
+from ._sidecar import sidecar_path
 
 __all__ = ["save_log"]
-
-
-def _sidecar_path(path: Path) -> Path:
-    return path.with_suffix(".toml")
 
 
 def _fmt(x: float) -> str:
@@ -112,7 +109,7 @@ def save_log(path: str | os.PathLike[str], log: WheelLog) -> None:
         for r in range(n):
             writer.writerow([vals[r] for _, vals in columns])
 
-    with open(_sidecar_path(path), "w", encoding="utf-8") as f:
+    with open(sidecar_path(path), "w", encoding="utf-8") as f:
         f.write(f"radius_m = {_fmt(log.meta.radius)}\n")
         f.write(f"width_m = {_fmt(log.meta.width)}\n")
         if log.meta.grouser_height or log.meta.grouser_count:

@@ -1,7 +1,7 @@
 """Result types of a soil fit: `FitResult`, per-angle residual statistics.
 
 Everything here is host-side NumPy/Python: the compiled core returns arrays
-and `fitting._fit` turns them into these (see `_fit._make_result`).
+and `fitting._fit_result.make_result` turns them into these.
 """
 
 from __future__ import annotations
@@ -14,7 +14,14 @@ import numpy as np
 
 import terrajax as tj
 
-__all__ = ["FitResult", "AngleStats", "IdentifiabilityWarning", "UNITS", "angle_groups"]
+__all__ = [
+    "FitResult",
+    "AngleStats",
+    "IdentifiabilityWarning",
+    "UNITS",
+    "angle_groups",
+    "residual_stats",
+]
 
 #: Unit per fitted-parameter label: the soil's own (`terrajax.Soil.units`),
 #: plus the single-width combination K = kc/b + kphi.
@@ -225,7 +232,7 @@ def angle_groups(angles_rad: np.ndarray, tol_deg: float = 2.5) -> np.ndarray:
     return labels
 
 
-def _stats(data: dict[str, np.ndarray]) -> tuple[dict[str, float], tuple[AngleStats, ...]]:
+def residual_stats(data: dict[str, np.ndarray]) -> tuple[dict[str, float], tuple[AngleStats, ...]]:
     e_dp = data["fit_drawbar_pull"] - data["drawbar_pull"]
     has = data["has_side_force"]
     e_sf = data["fit_side_force"] - data["side_force"]
