@@ -80,6 +80,7 @@ def cache_env():
 HEAVY_FIRST = (
     "test_limits.py",
     "test_gradients.py",
+    "test_fit_real.py",
     "test_fit.py",
     "test_contact.py",
     "test_fuzz.py",

@@ -129,7 +129,6 @@ def test_batch_matches_individual(calibration):
 
 # Single width: shares its compiled fit with the real-data test (same free set,
 # 45 rows, n fixed), on purpose.
-REAL_FIXED = {"n": 1.0}
 
 
 @pytest.mark.slow
@@ -140,7 +139,7 @@ def test_single_width_combines_kc_kphi():
     )
     assert log.n_rows == 45
     with pytest.warns(fitting.IdentifiabilityWarning, match="not separately identifiable"):
-        res = fitting.fit_soil(log, initial=far_start(TRUE), fixed=REAL_FIXED)
+        res = fitting.fit_soil(log, initial=far_start(TRUE), fixed={"n": 1.0})
     assert "kphi_eff" in res.names and "kc" not in res.names
     assert any("kc/b + kphi" in note for note in res.identifiability)
     k_true = TRUE.kc / 0.11 + TRUE.kphi
@@ -150,71 +149,6 @@ def test_single_width_combines_kc_kphi():
     # the equivalent soil reproduces the data for this width
     ref = tj.wheel_forces(res.soil, wheel, log.load, log.slip, log.slip_angle)
     np.testing.assert_allclose(ref.drawbar_pull, log.drawbar_pull, atol=1e-6)
-
-
-def test_real_smooth_wheel_fit():
-    log = fitting.load_log(fitting.builtin_log("cmu_k10mini/smooth"))
-    sel = fitting.select(log, slip_min=-0.01, max_slip_angle=math.radians(30))
-    assert sel.n_rows == 45
-    # c fixed at 0, where these data put it (the next test): the same compiled fit.
-    with pytest.warns(fitting.IdentifiabilityWarning):
-        res = fitting.fit_soil(sel, fixed={**REAL_FIXED, "c": 0.0})
-    print(res.summary())
-    assert res.converged and res.failed_rows == 0
-    assert [round(a.slip_angle_deg) for a in res.per_angle] == [0, 15, 30]
-    for a in res.per_angle:
-        assert a.n == 15
-        # the model fits driving slips at <= 30 deg to within 10 % of load
-        assert a.rmse_drawbar_pull_pct < 10 and a.rmse_side_force_pct < 10
-    assert 0.3 < res.reduced_chi2 < 3
-    assert 20 < math.degrees(res.soil.phi) < 45
-    d = res.to_dict()
-    assert d["per_angle"][0]["n"] == 15 and "kphi_eff" in d["stderr"]
-
-
-def test_the_fit_keeps_the_best_final_cost_not_the_best_screened_start():
-    """Every screened start is run to completion (polish=None, the default) and the
-    lowest final cost wins; each final cost equals an independent single-start fit
-    continued from that start's screened end point (the 45-row driving
-    design above). c is fixed at 0, where these data put
-    it: a log field pushed below its start floor (1 Pa) would not round-trip through
-    the screened soil."""
-    fixed = {**REAL_FIXED, "c": 0.0}
-    log = fitting.load_log(fitting.builtin_log("cmu_k10mini/smooth"))
-    sel = fitting.select(log, slip_min=-0.01, max_slip_angle=math.radians(30))
-    starts = [
-        TRUE,
-        TRUE.replace(phi=0.3, kx0=0.05),
-        TRUE.replace(kphi=5e6, ky0=0.03),
-        TRUE.replace(phi=0.7, kx0=0.004, kx1=0.02),
-    ]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", fitting.IdentifiabilityWarning)
-        best = fitting.fit_soil(sel, fixed=fixed, starts=starts)
-        one = fitting.fit_soil(sel, fixed=fixed, starts=starts, polish=1)
-        two = fitting.fit_soil(sel, fixed=fixed, starts=starts, polish=2)
-    assert np.isfinite(best.final_costs).all() and np.isfinite(best.start_costs).all()
-    assert best.cost == np.min(best.final_costs)
-    # polish=1 is the previous scheme: only the best screened start is finished.
-    assert np.isfinite(one.final_costs).sum() == 1
-    assert np.nanargmin(one.final_costs) == np.argmin(one.start_costs)
-    assert np.isfinite(two.final_costs).sum() == 2
-    assert best.cost <= two.cost <= one.cost
-    np.testing.assert_array_equal(one.start_costs, best.start_costs)
-    # Independent: screen start i alone (screen_iter iterations), then continue from
-    # the screened soil. Starts 2 and 3 screen to a shear modulus below the 1e-4 m
-    # start floor of log fields, so a fit restarted from their soil is not the same
-    # run; starts 0 and 1 stay above every floor.
-    opts = fitting.FitOptions()
-    for i, soil in enumerate(starts[:2]):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", fitting.IdentifiabilityWarning)
-            screened = fitting.fit_soil(
-                sel, initial=soil, fixed=fixed, starts=1, max_iter=opts.screen_iter
-            )
-            final = fitting.fit_soil(sel, initial=screened.soil, fixed=fixed, starts=1)
-        assert screened.cost == pytest.approx(best.start_costs[i], rel=1e-9), i
-        assert final.cost == pytest.approx(best.final_costs[i], rel=1e-7), i
 
 
 def test_progress_reports_every_polished_run_and_no_screening():
@@ -319,35 +253,6 @@ def test_lm_solver_never_converges_on_a_non_finite_cost():
     assert LM_REASONS[int(sol.reason)] == "cost not finite at the start point"
     assert lm_message(int(sol.reason), int(sol.steps)).startswith("not converged")
     assert np.all(np.asarray(sol.start_costs) == np.inf)
-
-
-def test_cmu_grouser_default_fit_is_finite():
-    """Issue 14 #8 reproduction: the shipped grouser log with default arguments (4 starts)."""
-    with pytest.warns(fitting.DomainWarning, match="27 of 189 rows left out"):
-        log = fitting.load_log(fitting.builtin_log("cmu_k10mini/grouser"))
-    # The default free set (skid fields and lam_s: this log brakes and has
-    # grousers), from 4 starts rather than its default 16 (test time; the 16-start
-    # default is exercised by the slow real-data figures).
-    with pytest.warns(fitting.IdentifiabilityWarning):
-        res = fitting.fit_soil(log, starts=4)
-    print(res.summary())
-    assert np.isfinite(res.cost) and np.isfinite(res.reduced_chi2)
-    assert np.isfinite(res.start_costs).all()
-    assert res.n_rows == 162 and res.iterations > 1
-    initial = tj.soils.get("ishigami2006-regolith")
-    assert res.soil.phi != initial.phi and res.soil.c != initial.c
-    assert res.converged == (res.status == tj.RESULTS.successful)
-    # the fit is better than the start: every start's screened cost is above the final one
-    assert res.cost <= res.start_costs.min()
-    # Rows kept by load_log(out_of_domain="keep") are left out by fit_soil, by line.
-    raw = fitting.load_log(fitting.builtin_log("cmu_k10mini/grouser"), out_of_domain="keep")
-    with pytest.warns(fitting.DomainWarning, match=r"27 of 189 rows .* lines 164, 165"):
-        # 4 starts as above: the same compiled fit (max_iter is not compiled in).
-        short = fitting.fit_soil(raw, starts=4, max_iter=3)
-    assert [e[1] for e in short.excluded] == [line for line, _ in log.meta.dropped]
-    assert "27 rows outside the model's domain left out" in short.message
-    with pytest.raises(ValueError, match="outside the model's domain"):
-        fitting.fit_soil(raw, out_of_domain="error")
 
 
 def test_too_few_rows_is_an_error_naming_the_numbers():
@@ -567,200 +472,3 @@ def test_synthesize_in_pieces_equals_one_call(monkeypatch):
 
 
 # ------------------------------------------------------------ extensions (issue 12)
-
-
-def test_default_free_adds_skid_and_grouser_fields():
-    assert fitting.default_free([0.0, 0.5], [0.0]) == fitting.DEFAULT_FREE
-    # nominal-zero rows scatter around 0 (CMU: +-0.006): not braking rows
-    assert fitting.default_free([-0.005, 0.5], [0.0]) == fitting.DEFAULT_FREE
-    assert fitting.default_free([-0.5, 0.5], [0.0]) == fitting.DEFAULT_FREE + (
-        "n1_skid",
-        "front_bulldozing",
-    )
-    assert fitting.default_free([0.5], [0.005]) == fitting.DEFAULT_FREE + ("lam_s",)
-    # a skid field free: 16 starts (docs/fitting.md, "Extensions on real data")
-    assert fitting.default_starts(fitting.DEFAULT_FREE + ("lam_s",)) == 4
-    assert fitting.default_starts(fitting.default_free([-0.5, 0.5], [0.0])) == 16
-    assert fitting.default_starts(("c", "front_bulldozing")) == 16
-
-
-def test_every_transform_kind_round_trips():
-    """Each kind of parameter transform (log, lin, phi, unit, box, and a1 relative to
-    a0) maps a start to transformed space and back unchanged. Freeing a1 raised a
-    TypeError here before (its forward map was called without the box argument).
-    Private on purpose: the transforms are fitting's internal parameterisation."""
-    from fitting import _transforms
-
-    soil = TRUE.replace(kc=-50.0, front_bulldozing=2.0, a0=0.45, a1=-0.2)
-    vals = soil.as_dict()
-    free = ("c", "kc", "phi", "a0", "a1", "lam", "front_bulldozing")
-    kinds = tuple(_transforms.kind_of(f, vals[f]) for f in free)
-    assert set(kinds) == {"log", "lin", "phi", "unit", "a1", "box"}
-    boxes = tuple(_transforms.BOUNDS.get(f) if k == "box" else None for f, k in zip(free, kinds))
-    spec = _transforms.Spec(free, kinds, boxes)
-    scales = [max(abs(vals[f]), 1e3) if k == "lin" else 1.0 for f, k in zip(free, kinds)]
-    u = [
-        _transforms.inverse(k, vals[f], s, vals["a0"], f, b)
-        for f, k, s, b in zip(free, kinds, scales, boxes)
-    ]
-    back = _transforms.unpack(spec, np.asarray(u), np.asarray(scales), TRUE).as_dict()
-    for f in free:
-        assert float(back[f]) == pytest.approx(vals[f], rel=1e-12, abs=1e-15), f
-
-
-def test_boxed_fields_stay_inside_their_physical_box():
-    """front_bulldozing is fitted inside (0, 5) by default (a logistic map), any field
-    can be boxed by FitOptions.bounds, bounds={} restores the unbounded log map, and a
-    bad box is an error naming it. No fit: the transforms alone (jax.grad checks the
-    map's slope against its closed form)."""
-    import jax
-
-    from fitting import _transforms
-
-    assert _transforms.kind_of("front_bulldozing", 1.0) == "box"
-    assert _transforms.kind_of("front_bulldozing", 1.0, {}) == "log"
-    assert _transforms.kind_of("kphi", 1e6, {"kphi": (1e5, 1e8)}) == "box"
-    lo, hi = _transforms.BOUNDS["front_bulldozing"]
-    assert (lo, hi) == (0.0, 5.0)
-    spec = _transforms.Spec(("front_bulldozing",), ("box",), ((lo, hi),))
-    base = TRUE.replace(front_bulldozing=0.0)
-    for p in (0.5, 2.0, 4.9):
-        u = _transforms.inverse("box", p, 1.0, 0.4, "front_bulldozing", (lo, hi))
-        back = float(_transforms.physical(spec, np.array([u]), np.ones(1), base)[0])
-        assert back == pytest.approx(p, rel=1e-13)
-        slope = jax.grad(lambda v: _transforms.physical(spec, v, np.ones(1), base)[0])(
-            np.array([u])
-        )[0]
-        assert float(slope) == pytest.approx((p - lo) * (hi - p) / (hi - lo), rel=1e-12)
-    # far outside: every iterate stays in the box; starts on or past a bound move inside
-    for u in (-800.0, 800.0):
-        v = float(_transforms.physical(spec, np.array([u]), np.ones(1), base)[0])
-        assert lo <= v <= hi
-    floor = _transforms.BOX_FLOOR
-    for p, expect in ((0.0, lo + floor * (hi - lo)), (25.0, hi - floor * (hi - lo))):
-        u = _transforms.inverse("box", p, 1.0, 0.4, "front_bulldozing", (lo, hi))
-        v = float(_transforms.physical(spec, np.array([u]), np.ones(1), base)[0])
-        assert v == pytest.approx(expect, rel=1e-12)
-    log = fitting.synthesize(TRUE, tj.Wheel(0.09, 0.11), [0.1, 0.2], [0.0], [40.0])
-    with pytest.raises(ValueError, match=r"bounds\['kphi'\] = \(5, 1\): need finite lo < hi"):
-        fitting.fit_soil(log, free=("c", "phi"), bounds={"kphi": (5, 1)})
-    with pytest.raises(ValueError, match="bounds: unknown soil field 'heap'"):
-        fitting.fit_soil(log, free=("c", "phi"), bounds={"heap": (0, 1)})
-
-
-@pytest.mark.slow  # one fit of 6 parameters: ~1 min on 2 cores
-def test_recovery_of_the_extension_fields():
-    """A noiseless log that separates them (driving and braking slips, a grousered wheel,
-    two loads) recovers n1, skid_transition and lam_s with the paper fields, from a
-    start away from the truth, and the default free set includes the new fields."""
-    truth = TRUE.replace(n1=0.2, skid_transition=0.6, lam_s=0.5)
-    wheel = tj.Wheel(0.09, 0.11, grouser_height=0.01, grouser_count=16)
-    slips = np.array([-0.9, -0.6, -0.3, -0.1, 0.1, 0.3, 0.6, 0.8])
-    log = fitting.synthesize(truth, wheel, slips, np.deg2rad([0.0, 10.0, 20.0]), [40.0, 70.0])
-    assert float(log.wheel.grouser_height) == 0.01
-    free = ("phi", "kphi", "kx0", "n1", "skid_transition", "lam_s")
-    start = truth.replace(
-        phi=truth.phi * 0.8,
-        kphi=truth.kphi * 1.5,
-        kx0=truth.kx0 * 0.7,
-        n1=0.1,
-        skid_transition=0.3,
-        lam_s=0.8,
-    )
-    res = fitting.fit_soil(log, initial=start, free=free, starts=1)
-    assert res.converged
-    for name in free:
-        assert float(getattr(res.soil, name)) == pytest.approx(
-            float(getattr(truth, name)), rel=1e-4
-        ), name
-
-
-@pytest.mark.slow  # one fit of 5 parameters: ~1 min on 2 cores
-def test_recovery_of_the_skid_sinkage_and_front_bulldozing():
-    """With the sinkage measured (it separates the heap ratio from the sinkage it
-    multiplies), a noiseless log of driving and braking slips recovers n1_skid and
-    front_bulldozing with the paper fields from a start away from the truth."""
-    truth = TRUE.replace(n1_skid=0.3, front_bulldozing=1.5)
-    slips = np.array([-1.0, -0.7, -0.4, -0.15, 0.0, 0.2, 0.5, 0.8])
-    log = fitting.synthesize(
-        truth,
-        tj.Wheel(0.09, 0.11),
-        slips,
-        np.deg2rad([0.0, 15.0]),
-        [40.0, 70.0],
-        with_sinkage=True,
-    )
-    free = ("phi", "kphi", "kx0", "n1_skid", "front_bulldozing")
-    start = truth.replace(
-        phi=truth.phi * 0.8,
-        kphi=truth.kphi * 1.5,
-        kx0=truth.kx0 * 0.7,
-        n1_skid=0.1,
-        front_bulldozing=0.7,
-    )
-    res = fitting.fit_soil(log, initial=start, free=free, starts=1)
-    assert res.converged
-    for name in free:
-        assert float(getattr(res.soil, name)) == pytest.approx(
-            float(getattr(truth, name)), rel=1e-4
-        ), name
-
-
-@pytest.mark.slow  # 16 real-data fits, ~2 min on 2 cores
-def test_real_data_extension_figures():
-    """The CMU figures of docs/fitting.md ("Extensions on real data"), by the
-    script that computes them; each extended model nests the paper model (its
-    default), so its optimum from the paper's start is never worse. The smooth
-    wheel with braking: the skid-sinkage + front-bulldozing model fits all rows
-    to the issue's 8 % (7.6 %, front_bulldozing inside its box) from the best
-    start of the scan around `BRAKING_START`. Which basin a single fit reaches
-    on this rugged surface depends on changes of 1e-13 to 1e-8 in the forces:
-    the default fit (rows weighted equally, 16 starts) ended at 7.6 % up to
-    session 10, and since session 11's quadrature at 12.7 % with XLA's default
-    options and 14.7 % with this suite's (tests/conftest.py), forces within
-    5e-9 of the load. So its value is not pinned: it must converge, carry every
-    row, keep front_bulldozing in its box and beat the paper model."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parent.parent / "scripts" / "validate_extensions.py"
-    spec = importlib.util.spec_from_file_location("validate_extensions", path)
-    val = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(val)
-    as_smooth = val.run_case("as smooth", val._log("grouser", -0.01, smooth=True))["rms"]
-    grouser_log = val._log("grouser", -0.01)
-    grouser = val.run_case(
-        "grouser + bulldozing",
-        grouser_log,
-        free=fitting.default_free(grouser_log.slip, [0.005]) + ("n1", "front_bulldozing"),
-        rel_floor=val.EQUAL_ROWS,
-    )["rms"]
-    smooth = val._log("smooth", -1.0)
-    paper = val.run_case("paper", smooth, free=fitting.DEFAULT_FREE)["rms"]
-    skid = val.run_case("skid", smooth, rel_floor=val.EQUAL_ROWS)
-    assert as_smooth["all"] == pytest.approx(5.8, abs=0.1)
-    assert grouser["all"] <= as_smooth["all"]
-    assert grouser["all"] == pytest.approx(GROUSER_RMS, abs=0.15)
-    assert paper["all"] == pytest.approx(64.4, abs=0.2)
-    assert skid["rms"]["failed"] == 0 and skid["converged"]
-    assert skid["rms"]["all"] <= 0.25 * paper["all"]
-    assert 0.0 < skid["soil"]["front_bulldozing"] <= 5.0
-    scan = [
-        val.run_case(
-            f"scan {a}, {b}",
-            smooth,
-            initial=val.BRAKING_START.replace(n1_skid=a, front_bulldozing=b),
-            rel_floor=val.EQUAL_ROWS,
-            starts=4,
-        )
-        for a, b in val.START_SCAN
-    ]
-    best = min(scan, key=lambda row: row["rms"]["all"])
-    assert best["rms"]["failed"] == 0 and best["converged"]
-    assert best["rms"]["all"] <= 8.0
-    assert best["rms"]["all"] == pytest.approx(SKID_SCAN_BEST_RMS, abs=0.3)
-    assert 0.0 < best["soil"]["front_bulldozing"] <= 5.0
-
-
-#: docs/fitting.md, "Extensions on real data" (scripts/validate_extensions.py).
-GROUSER_RMS, SKID_SCAN_BEST_RMS = 4.1, 7.6

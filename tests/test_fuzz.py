@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import terrajax as tj
-from test_contact import _random_soils, _stack
+from contact_cases import random_soils, stack
 
 BATCH = 96
 FIELDS = tuple(tj.soils.get("ishigami2006-regolith").as_dict())
@@ -28,7 +28,7 @@ FIELDS = tuple(tj.soils.get("ishigami2006-regolith").as_dict())
 
 def _batch(seed, dtype):
     rng = np.random.default_rng(seed)
-    soil = _stack(_random_soils(rng, BATCH))
+    soil = stack(random_soils(rng, BATCH))
     wheel = tj.Wheel(rng.uniform(0.05, 0.5, BATCH), rng.uniform(0.05, 0.3, BATCH))
     state = (
         np.exp(rng.uniform(np.log(0.5), np.log(1e4), BATCH)),

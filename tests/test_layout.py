@@ -29,6 +29,8 @@ WHITE_BOX = {
     "the compiled fit's cache size",
     ("tests/test_fit.py", "fitting._rows"): "builds the padded rows the core takes",
     ("tests/test_fit.py", "fitting._transforms"): "the transformed parameter space",
+    ("tests/test_fit_extensions.py", "fitting._transforms"): "transform kinds and boxes "
+    "of the extension fields",
     ("tests/test_fit.py", "fitting._synth"): "shrinks the piece size to test pieces",
     ("tests/test_fastmath.py", "terrajax._fastmath"): "each per-node function against "
     "libm on its stated range (internal: the kernel's building blocks)",
