@@ -81,6 +81,7 @@ HEAVY_FIRST = (
     "test_limits.py",
     "test_gradients.py",
     "test_fit_real.py",
+    "test_fit_chunks.py",
     "test_fit.py",
     "test_contact.py",
     "test_fuzz.py",

@@ -25,10 +25,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (file, private module) pairs allowed outside their package, and why.
 WHITE_BOX = {
-    ("tests/test_fit.py", "fitting._core"): "chunked normal equations vs one Jacobian; "
-    "the compiled fit's cache size",
-    ("tests/test_fit.py", "fitting._rows"): "builds the padded rows the core takes",
-    ("tests/test_fit.py", "fitting._transforms"): "the transformed parameter space",
+    ("tests/test_fit_chunks.py", "fitting._core"): "chunked normal equations vs one "
+    "Jacobian; the compiled fit's cache size",
+    ("tests/test_fit_chunks.py", "fitting._rows"): "builds the padded rows the core takes",
+    ("tests/test_fit_chunks.py", "fitting._transforms"): "the transformed parameter space",
     ("tests/test_fit_extensions.py", "fitting._transforms"): "transform kinds and boxes "
     "of the extension fields",
     ("tests/test_fit.py", "fitting._synth"): "shrinks the piece size to test pieces",
