@@ -77,8 +77,10 @@ def main(argv=None) -> dict:
     dtype = jnp.result_type(float)
     axes = tuple(jnp.asarray(v, dtype) for v in coords.values())
     rss_before_kb = _status_kb("VmRSS")
-    # Same compiled function as tj.sweep (which adds validation only), AOT so
-    # that the compile time is measured on its own.
+    # Same compiled function as tj.sweep's throughput tier (tj.sweep adds
+    # validation, and compiles grids of at most 4096 points for latency in a
+    # process's first 16 calls), AOT so that the compile time is measured on
+    # its own.
     t_compile, compiled = timed(
         lambda: tj.kernels.sweep_grid.lower(
             soil, wheel, tj.EARTH, axes, chunk=chunk, nodes=tj.DEFAULT_NODES, num_devices=ndev

@@ -17,8 +17,8 @@ minus a warm call of the same shape):
   against `jax.linearize` + `vmap` of the linear map.
 * ``memory`` (`benchmarks.bench_fit_memory`): 1e3, 1e4 and 1e5-row logs,
   each fitted in a fresh process (peak RSS from `getrusage`), 1 start and a
-  fixed number of iterations (``--iters``, default 2; compile = a 1-iteration first call minus one
-  iteration) so that the time per iteration and the memory
+  fixed number of iterations (``--iters``, default 2; compile = a
+  1-iteration first call minus one iteration) so that the time per iteration and the memory
   bound are measured without waiting for convergence. Issue 14 target: a
   100,000-row log within 1.5 GB peak RSS.
 
@@ -129,14 +129,8 @@ def _timed(fn, repeats):
 
 
 def speed(quick: bool = False) -> dict:
-    """One fit, multistart fit, batch fit and SciPy on the 200-row log.
-
-    A process's first fits compile for latency (`tj.set_compile_mode`): the
-    first call is timed so, as a user gets it; the rest is measured with the
-    throughput tier, which every later fit runs.
-    """
+    """One fit, multistart fit, batch fit and SciPy on the 200-row log."""
     import fitting
-    import terrajax as tj
 
     repeats = 2 if quick else 5
     n_batch = 20 if quick else 100
@@ -146,19 +140,12 @@ def speed(quick: bool = False) -> dict:
         true, wheel, logs, start = _problem(max(n_batch, n_scipy))
         log = logs[0]
         kw = dict(initial=start, free=FREE)
-        t = time.perf_counter()
-        fitting.fit_soil(log, starts=1, **kw)
-        first_latency = time.perf_counter() - t
-        previous = tj.set_compile_mode("throughput")
-        try:
-            first1, t1, res1 = _timed(lambda: fitting.fit_soil(log, starts=1, **kw), repeats)
-            first4, t4, res4 = _timed(lambda: fitting.fit_soil(log, **kw), repeats)
-            # lanes=1: logs one after another in the compiled call (the CPU default)
-            firstb, tb, batch = _timed(
-                lambda: fitting.fit_soil_batch(logs[:n_batch], starts=1, **kw), 1
-            )
-        finally:
-            tj.set_compile_mode(previous)
+        first1, t1, res1 = _timed(lambda: fitting.fit_soil(log, starts=1, **kw), repeats)
+        first4, t4, res4 = _timed(lambda: fitting.fit_soil(log, **kw), repeats)
+        # lanes=1: logs one after another in the compiled call (the CPU default)
+        firstb, tb, batch = _timed(
+            lambda: fitting.fit_soil_batch(logs[:n_batch], starts=1, **kw), 1
+        )
     scipy_times, scipy_costs, nfev = [], [], []
     for k in range(n_scipy):
         t = time.perf_counter()
@@ -170,7 +157,6 @@ def speed(quick: bool = False) -> dict:
     out = dict(
         rows=int(log.n_rows),
         free=len(FREE),
-        single_first_call_latency_tier_s=first_latency,
         single_compile_s=first1 - t1,
         single_fit_s=t1,
         single_iterations=res1.iterations,
@@ -210,7 +196,6 @@ def speed(quick: bool = False) -> dict:
         f"  {'fit_soil, 1 start':44s} {out['single_compile_s']:9.1f} {t1:9.3f} "
         f"{res1.cost:12.6f} {out['speedup_single']:9.1f}  ({res1.iterations} iterations)"
     )
-    print(f"  {'fit_soil, 1 start, first call (latency tier)':44s} {'':9s} {first_latency:9.3f}")
     print(
         f"  {'fit_soil, 4 starts (default)':44s} {out['multistart_compile_s']:9.1f} "
         f"{t4:9.3f} {res4.cost:12.6f} {out['speedup_multistart']:9.1f}  "

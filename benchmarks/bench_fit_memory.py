@@ -27,12 +27,9 @@ def rows_worker(n_rows: int, iters: int, chunk: int) -> dict:
     import resource
 
     import fitting
-    import terrajax as tj
     from benchmarks.bench_fit import FREE, _problem
 
     warnings.simplefilter("ignore")
-    # The throughput tier from the first call: per-iteration times at full speed.
-    tj.set_compile_mode("throughput")
     with jax.enable_x64(True):
         true, wheel, _, start = _problem(0)
         rng = np.random.default_rng(0)

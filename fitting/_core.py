@@ -320,7 +320,10 @@ def fit_core(u_starts, scales, base, rows: Rows, gravity, ctl: Controls, cfg: Co
     )
 
 
-fit_core_jit = tj.jit(fit_core, latency_bound=True, static_argnames="cfg")
+# Not latency-bound: on a rugged cost surface (the CMU braking log) the -O0
+# program's rounding sends the fit to another basin (docs/fitting.md), and a
+# fit must not depend on how many fits its process ran before.
+fit_core_jit = tj.jit(fit_core, static_argnames="cfg")
 
 
 def fit_batch(

@@ -18,12 +18,14 @@ integrated with Gauss-Legendre after a change of variables theta = a +
 (b - a) S(u) chosen per panel. The integrand is analytic inside every panel
 and up to its inner cuts, so plain Gauss-Legendre (S(u) = u) converges
 exponentially there; only the two outer panels end at the singularity
-(theta_r's rear panel, theta_f's front panel), where the one-sided cubic
-S(u) = u^3 turns u^n into u^(3n+2) and leaves the rest of the panel
-polynomial in u (a non-integer power would not be). States with a skid
-reversal (`Soil.skid_transition`) have shear layers at both sides of the
-cut theta_t and so keep nodes clustered at every panel end: the cubic
-smoothstep 3u^2 - 2u^3 inside, u^2 at the outer ends. Measured worst errors
+(theta_r's rear panel, theta_f's front panel). There one-sided integer
+powers grade the nodes and leave the rest of the panel polynomial in u (a
+non-integer power would not): S(u) = u^3 at theta_r (u^n becomes
+u^(3n+2)), S(u) = 1 - (1 - u)^2 at theta_f, where the shear layer also lies
+(u^n becomes u^(2n+1)). States with a skid reversal (`Soil.skid_transition`)
+have shear layers on both sides of the cut theta_t and so keep nodes
+clustered at both ends of every inner panel (the cubic smoothstep
+3u^2 - 2u^3), with the power 2 at the outer ends. Measured worst errors
 over the contract's envelope (480 random states, docs/model.md): 3.1e-8 of
 the load at 8 nodes per panel against 2.4e-8 with the smoothstep rule
 everywhere at 12. The breakpoints are
@@ -93,13 +95,13 @@ def _panel_rules(nodes: int, reversal: bool) -> tuple[np.ndarray, ...]:
         # u^3 at theta_r; at theta_f, where the shear layer lies, 1 - (1 - u)^2
         # keeps more nodes inside the layer (measured best of powers 2-4).
         rear_power, front_power = 3, 2
-    p, v = rear_power, 1.0 - u
-    at_rear = (u**p, w * p * u ** (p - 1))
-    p = front_power
-    at_front = (1.0 - v**p, w * p * v ** (p - 1))
+    a, v = rear_power, 1.0 - u
+    at_rear = (u**a, w * a * u ** (a - 1))
+    a = front_power
+    at_front = (1.0 - v**a, w * a * v ** (a - 1))
     rear = [at_rear, inner, inner]
     front = [inner, inner, inner, at_front]
-    return tuple(np.stack([p[i] for p in panels]) for panels in (rear, front) for i in (0, 1))
+    return tuple(np.stack([rule[i] for rule in side]) for side in (rear, front) for i in (0, 1))
 
 
 def _shear_factor(a, scale, locked):
@@ -384,7 +386,10 @@ def _contact_integrals(
         return panel_sums(*both)
 
     shape = jnp.shape(theta_f * start_f[..., 0, 0] * tan_beta * w)
-    sums = {k: jnp.broadcast_to(v, shape) for k, v in node_sums().items()}
+    sums = {
+        k: jnp.broadcast_to(v, jnp.broadcast_shapes(shape, jnp.shape(v)))
+        for k, v in node_sums().items()
+    }
     normal_force = rb * sums["normal_force"]
     if normal_only:
         return {"normal_force": normal_force}

@@ -150,7 +150,7 @@ class _Jitted:
     point keeps a second tier compiled with `LATENCY_OPTIONS` (`_tier`).
     """
 
-    def __init__(self, fun, kwargs, latency_bound=False):
+    def __init__(self, fun, kwargs, latency_bound=False, work=None):
         self._top = jax.jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
         self._nested = jax.jit(fun, **kwargs)
         self._programs = ProgramCache(fun, self._top, kwargs, COMPILER_OPTIONS)
@@ -159,6 +159,7 @@ class _Jitted:
             fast = jax.jit(fun, compiler_options=LATENCY_OPTIONS, **kwargs)
             self._fast = (fast, ProgramCache(fun, fast, kwargs, LATENCY_OPTIONS))
         self._calls = 0
+        self._work = _largest_array if work is None else work
         functools.update_wrapper(self, fun)
 
     def _tier(self, args=(), kwargs=None):
@@ -169,7 +170,7 @@ class _Jitted:
             or (
                 mode == "auto"
                 and self._calls < LATENCY_CALLS
-                and _largest_array(args, kwargs) <= LATENCY_MAX_ELEMENTS
+                and self._work(args, kwargs) <= LATENCY_MAX_ELEMENTS
             )
         ):
             return self._fast
@@ -183,7 +184,12 @@ class _Jitted:
         out = programs(args, kwargs)
         return top(*args, **kwargs) if out is NotImplemented else out
 
-    def __getattr__(self, name):  # lower, trace, eval_shape, _cache_size, ...
+    def _cache_size(self):
+        """Compiled programs held, both tiers together."""
+        fast = self._fast[0]._cache_size() if self._fast is not None else 0
+        return self._top._cache_size() + fast
+
+    def __getattr__(self, name):  # lower, trace, eval_shape, ...
         # Ahead-of-time use (`lower(...).compile()`) is not counted as calls: it
         # gets the throughput tier, unless the mode pins the latency one.
         if self.__dict__.get("_top") is None:  # a copy made without __init__
@@ -192,7 +198,7 @@ class _Jitted:
         return getattr(self._fast[0] if fast else self._top, name)
 
 
-def jit(fun=None, *, latency_bound: bool = False, **kwargs):
+def jit(fun=None, *, latency_bound: bool = False, work=None, **kwargs):
     """`jax.jit(fun, **kwargs)`, compiled with terrajax's `COMPILER_OPTIONS`.
 
     Called at the top level (not under a caller's `jit`, `vmap`, `grad`
@@ -205,10 +211,13 @@ def jit(fun=None, *, latency_bound: bool = False, **kwargs):
         fun: The function.
         latency_bound: A solver run on a few states per call, whose first
             calls should compile fast (`LATENCY_OPTIONS`, `set_compile_mode`).
+        work: `(args, kwargs) -> int`, the elements a call works on, compared
+            with `LATENCY_MAX_ELEMENTS` (default: its largest array argument;
+            a grid given by its axes passes the product of their lengths).
         **kwargs: `jax.jit` arguments.
     """
     if fun is None:
-        return lambda f: jit(f, latency_bound=latency_bound, **kwargs)
+        return lambda f: jit(f, latency_bound=latency_bound, work=work, **kwargs)
     if _is_top_level is None:
         return jax.jit(fun, **kwargs)
-    return _Jitted(fun, kwargs, latency_bound)
+    return _Jitted(fun, kwargs, latency_bound, work)

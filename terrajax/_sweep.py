@@ -136,7 +136,20 @@ def _blocks_in_place(fn, total, chunk):
     return jax.lax.fori_loop(0, blocks, body, init)
 
 
-_sweep_jit = jit(_sweep_flat, latency_bound=True, static_argnames=("chunk", "nodes", "num_devices"))
+def _grid_points(args, kwargs) -> int:
+    """Points of the grid a `_sweep_flat` call evaluates (its axes' lengths multiplied)."""
+    axes = args[3] if len(args) > 3 else kwargs["axes"]
+    return int(np.prod([np.shape(a)[0] for a in axes]))
+
+
+#: Latency-bound by the grid's size, not by its axes' (a 1e6-point grid has
+#: axes of 1000 points): small grids compile fast, large ones run fast.
+_sweep_jit = jit(
+    _sweep_flat,
+    latency_bound=True,
+    work=_grid_points,
+    static_argnames=("chunk", "nodes", "num_devices"),
+)
 
 
 def sweep(
@@ -167,7 +180,7 @@ def sweep(
             proportional to it, not to the grid).
         nodes: Gauss-Legendre nodes per panel.
         devices: number of local devices to shard the grid over (default:
-            all of them). Results are identical to the single-device run.
+            all of them). Results equal the single-device run to rounding (1e-12 relative, tested).
 
     Returns:
         `Sweep` with dims ("load", "slip", "slip_angle"[, "slope"]). Points

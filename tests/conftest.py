@@ -95,3 +95,18 @@ HEAVY_FIRST = (
 def pytest_collection_modifyitems(items):
     rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order within
+
+
+@pytest.fixture
+def throughput_tier():
+    """The throughput tier for the whole test, whatever the process's call count.
+
+    For tests that count a latency-bound entry point's compilations: its first
+    16 top-level calls (`terrajax/_jit.py`) compile a second tier, so a test
+    that straddles that window would see one compilation more.
+    """
+    import terrajax as tj
+
+    previous = tj.set_compile_mode("throughput")
+    yield
+    tj.set_compile_mode(previous)

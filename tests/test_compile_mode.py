@@ -55,6 +55,22 @@ def test_auto_mode_runs_the_latency_tier_first_then_the_throughput_tier():
     assert tj.jit(_scaled_sine)._fast is None
 
 
+def test_a_work_function_decides_the_tier_of_a_grid():
+    # A grid given by its axes: 100 x 100 points have axes of 100 elements each.
+    def points(args, kwargs):
+        return int(np.prod([a.size for a in args]))
+
+    g = tj.jit(lambda a, b: a[:, None] * b, latency_bound=True, work=points)
+    small, axis = jnp.zeros(10), jnp.zeros(100)
+    assert g._tier((small, small))[0] is g._fast[0]
+    assert g._tier((axis, axis))[0] is g._top  # 1e4 points > LATENCY_MAX_ELEMENTS
+    # Both tiers' programs are counted.
+    g(small, small)
+    tj.set_compile_mode("throughput")
+    g(small, small)
+    assert g._cache_size() == 2
+
+
 _BOTH_TIERS = """
 import json, sys, jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_enable_x64", True)

@@ -140,7 +140,7 @@ def test_large_batches_are_blocked_without_changing_results():
         np.testing.assert_allclose(np.asarray(getattr(big, k))[idx], getattr(small, k), rtol=1e-13)
 
 
-def test_concrete_batches_run_padded_to_shared_sizes():
+def test_concrete_batches_run_padded_to_shared_sizes(throughput_tier):
     """Concrete calls run as a flat batch padded to a few sizes (`terrajax._buckets`), the
     padding a copy of the last state: batches of 1, 7 and 199 states share the 256-state
     compilation and give bitwise the results of the same states in a 200-state call;
