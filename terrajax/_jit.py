@@ -29,10 +29,11 @@ code). Calls after those run a program compiled for throughput, so a loop of
 many top-level calls pays the slower code for at most `LATENCY_CALLS` of
 them, then one full compile (the tiers of a JIT). `set_compile_mode` fixes
 either tier ("latency", "throughput") instead of this "auto" rule. Since
-session 11 `wheel_forces`, `sweep` and `fitting.fit_soil` are latency-bound
-too: the report's cold run went from 34.2 to 29.4 s (fit 6.1 -> 4.5 s,
-sweep 5.2 -> 3.0 s, the figure curves' wheel forces 2.0 s less), its warm
-run from 5.1 to 5.6 s (the fit's -O0 code, 0.5 -> 1.7 s).
+session 11 `wheel_forces` and `sweep` are latency-bound too (a sweep by the
+size of its grid, `work=`). `fitting.fit_soil` is not, although it would
+compile 1.7 s faster in the report: on a rugged cost surface (the CMU
+braking log) the -O0 program's rounding sends the fit to another basin, so
+a fit would depend on how many fits its process had run.
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ _mode = ["auto"]
 
 
 def set_compile_mode(mode: str) -> str:
-    """How latency-bound entry points (`max_slope`, `wheel_forces`, `fit_soil`, ...) compile.
+    """How latency-bound entry points (`max_slope`, `wheel_forces`, `sweep`, ...) compile.
 
     Args:
         mode: "auto" (the default: the first `LATENCY_CALLS` top-level calls
