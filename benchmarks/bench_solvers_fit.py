@@ -16,7 +16,7 @@ from benchmarks._compare import compare
 #: optimistix LM's rtol = atol: the loosest of 1e-10, 1e-8, 1e-6, 1e-5, 1e-4 whose
 #: final cost on this log equals the 1e-10 run's to 1e-14 relative (measured: 65,
 #: 52, 45, 41, 37 steps; cost 98.51600141607928, ...7926, ...9485, ...80336,
-#: ...66459517).
+#: ...66459517; at 12 nodes per panel, the default before session 11).
 LM_OPTX_TOL = 1e-8
 
 
