@@ -30,7 +30,8 @@ many top-level calls pays the slower code for at most `LATENCY_CALLS` of
 them, then one full compile (the tiers of a JIT). `set_compile_mode` fixes
 either tier ("latency", "throughput") instead of this "auto" rule. Since
 session 11 `wheel_forces` and `sweep` are latency-bound too (a sweep by the
-size of its grid, `work=`). `fitting.fit_soil` is not, although it would
+size of its grid, `work=`), since session 12 `traversability_map` (by its
+cell count). `fitting.fit_soil` is not, although it would
 compile 1.7 s faster in the report: on a rugged cost surface (the CMU
 braking log) the -O0 program's rounding sends the fit to another basin, so
 a fit would depend on how many fits its process had run.

@@ -274,7 +274,19 @@ def _map_cells(soil, rover, slopes, headings, s_max, nodes):
     return out
 
 
-_map_cells_jit = jit(_map_cells, static_argnames=("nodes",))
+def _map_size(args, kwargs) -> int:
+    """Cells of the map a `_map_cells` call solves (slopes x headings)."""
+    slopes, headings = (
+        (args[2], args[3]) if len(args) > 3 else (kwargs["slopes"], kwargs["headings"])
+    )
+    return int(np.size(slopes) * np.size(headings))
+
+
+#: Latency-bound by its cell count: the report's 41 x 37 map compiles in 2.0 s
+#: and runs in 1.9 s at -O0 against 4.8 s and 0.33 s at full optimisation
+#: (5.5 against 8.5 s of CPU time, 2-core CPU); a 100 x 72 map (7200 cells)
+#: compiles for throughput.
+_map_cells_jit = jit(_map_cells, latency_bound=True, work=_map_size, static_argnames=("nodes",))
 
 
 def traversability_map(

@@ -320,6 +320,23 @@ def test_map_marks_unsupported_cells_with_the_reason():
         assert reasons <= {"none", "trafficability", "tipover", "soil_failure"}
 
 
+def test_a_map_compiles_for_latency_by_its_cell_count(monkeypatch):
+    """The report's 41 x 37 map (1517 cells) takes the latency tier although each
+    axis is small either way; a 100 x 72 map (7200 cells) the throughput tier."""
+    from terrajax import _traversability
+
+    jitted = _traversability._map_cells_jit
+    monkeypatch.setattr(jitted, "_calls", 0)  # as in a fresh process ("auto" mode)
+    rover = tj.rovers.ishigami2006("B", "A")
+
+    def tier(n_slopes, n_headings):
+        args = (SOIL, rover, jnp.zeros(n_slopes), jnp.zeros(n_headings), 1.0, NODES)
+        return jitted._tier(args, {})[0]
+
+    assert tier(41, 37) is jitted._fast[0]
+    assert tier(100, 72) is jitted._top
+
+
 @pytest.mark.parametrize("motor,torque", [("A", 2.0), ("A", 1.0), ("B", 10.0)])
 def test_torque_bound(motor, torque):
     """torque_bound = asin(min(1, sum tau / r / (m g))), and max_slope never exceeds it."""
