@@ -152,14 +152,15 @@ class _Jitted:
     point keeps a second tier compiled with `LATENCY_OPTIONS` (`_tier`).
     """
 
-    def __init__(self, fun, kwargs, latency_bound=False, work=None):
+    def __init__(self, fun, kwargs, latency_bound=False, work=None, latency_options=None):
         self._top = jax.jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
         self._nested = jax.jit(fun, **kwargs)
         self._programs = ProgramCache(fun, self._top, kwargs, COMPILER_OPTIONS)
         self._fast = None
-        if latency_bound and LATENCY_OPTIONS != COMPILER_OPTIONS:
-            fast = jax.jit(fun, compiler_options=LATENCY_OPTIONS, **kwargs)
-            self._fast = (fast, ProgramCache(fun, fast, kwargs, LATENCY_OPTIONS))
+        fast_options = {**LATENCY_OPTIONS, **(latency_options or {})} if LATENCY_OPTIONS else {}
+        if latency_bound and fast_options != COMPILER_OPTIONS:
+            fast = jax.jit(fun, compiler_options=fast_options, **kwargs)
+            self._fast = (fast, ProgramCache(fun, fast, kwargs, fast_options))
         self._calls = 0
         self._work = _largest_array if work is None else work
         functools.update_wrapper(self, fun)
@@ -200,7 +201,7 @@ class _Jitted:
         return getattr(self._fast[0] if fast else self._top, name)
 
 
-def jit(fun=None, *, latency_bound: bool = False, work=None, **kwargs):
+def jit(fun=None, *, latency_bound: bool = False, work=None, latency_options=None, **kwargs):
     """`jax.jit(fun, **kwargs)`, compiled with terrajax's `COMPILER_OPTIONS`.
 
     Called at the top level (not under a caller's `jit`, `vmap`, `grad`
@@ -216,10 +217,15 @@ def jit(fun=None, *, latency_bound: bool = False, work=None, **kwargs):
         work: `(args, kwargs) -> int`, the elements a call works on, compared
             with `LATENCY_MAX_ELEMENTS` (default: its largest array argument;
             a grid given by its axes passes the product of their lengths).
+        latency_options: XLA options that replace some of `LATENCY_OPTIONS`
+            for this entry point's latency tier (a solver whose run at -O0
+            outweighs the compile saved, e.g. the map's scan, takes LLVM -O1).
         **kwargs: `jax.jit` arguments.
     """
     if fun is None:
-        return lambda f: jit(f, latency_bound=latency_bound, work=work, **kwargs)
+        return lambda f: jit(
+            f, latency_bound=latency_bound, work=work, latency_options=latency_options, **kwargs
+        )
     if _is_top_level is None:
         return jax.jit(fun, **kwargs)
-    return _Jitted(fun, kwargs, latency_bound, work)
+    return _Jitted(fun, kwargs, latency_bound, work, latency_options)

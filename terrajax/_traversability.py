@@ -282,11 +282,18 @@ def _map_size(args, kwargs) -> int:
     return int(np.size(slopes) * np.size(headings))
 
 
-#: Latency-bound by its cell count: the report's 41 x 37 map compiles in 2.0 s
-#: and runs in 1.9 s at -O0 against 4.8 s and 0.33 s at full optimisation
-#: (5.5 against 8.5 s of CPU time, 2-core CPU); a 100 x 72 map (7200 cells)
-#: compiles for throughput.
-_map_cells_jit = jit(_map_cells, latency_bound=True, work=_map_size, static_argnames=("nodes",))
+#: Latency-bound by its cell count, with LLVM at -O1 (its scan of Newton passes
+#: runs 3x longer at -O0): the report's 41 x 37 map compiles in 2.8 s and runs
+#: in 0.64 s, against 4.8 s and 0.33 s at full optimisation (3.9 + 1.2 s of CPU
+#: time against 7.9 + 0.6 s; -O0: 2.0 s and 1.9 s, 2.3 + 3.2 s of CPU time;
+#: 2-core CPU); a 100 x 72 map (7200 cells) compiles for throughput.
+_map_cells_jit = jit(
+    _map_cells,
+    latency_bound=True,
+    work=_map_size,
+    latency_options={"xla_backend_optimization_level": 1},
+    static_argnames=("nodes",),
+)
 
 
 def traversability_map(

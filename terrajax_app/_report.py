@@ -47,6 +47,7 @@ from ._report_limits import (
     crossing_limits,
     figure_curves,
     figure_operating_points,
+    figure_traction,
     sensitivities,
 )
 
@@ -258,10 +259,12 @@ def compute_report(
             points_job = alongside(figure_operating_points, fitted)
             map_job = alongside(_traversability_map, fitted, map_rover)
             began = steps.k + 1
-            with steps.step("sweeping the fitted model (Fig. 5)"):
+            with steps.step("sweeping the fitted model (Fig. 5) and the traction at s = 1"):
                 sweep = _sweep(fit, fitted, log_list[0] if log_list else None)
                 if on_ready is not None:
                     on_ready({"sweep": sweep})
+                # Here rather than alongside: this thread has less to do.
+                traction = figure_traction(fitted)
             with steps.step(
                 "slope limits climbing and crossing, Earth and Moon",
                 total=2 * (len(PAPER_TABLE2) + len(STEERING)),
@@ -285,7 +288,8 @@ def compute_report(
 
             label = "figure curves (Figs. 6/7, 8, 11 analogues)"
             with steps.step(label) as tick:
-                figures = figure_curves(collect(points_job, label, tick), climbing, crossing)
+                points = {**collect(points_job, label, tick), **traction}
+                figures = figure_curves(points, climbing, crossing)
             label = f"traversability map, {len(SLOPES_DEG)} slopes x {len(HEADINGS_DEG)} headings"
             with steps.step(label) as tick:
                 if on_ready is not None:  # meanwhile, in this step's time

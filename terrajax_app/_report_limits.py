@@ -34,6 +34,7 @@ __all__ = [
     "crossing_limits",
     "figure_curves",
     "figure_operating_points",
+    "figure_traction",
     "finite_or_none",
     "sensitivities",
 ]
@@ -169,42 +170,52 @@ def _nan_where(values, keep):
     return np.where(keep, values, np.nan)
 
 
-def figure_operating_points(soil):
-    """The operating points behind the figure curves, Earth (their slow part).
+def _concrete(tree):
+    return jax.tree_util.tree_map(np.asarray, tree)
 
-    They need the soil only, not the limits, so the report computes them
-    alongside the slope limits. Climbing (heading 0): Config-A and Config-B
-    with Motor-B, and the wheel forces of Config-A at s = 1. Crossing
-    (heading 90 deg, Motor-B, Config-A): each steering case. Every array is
-    NumPy (the work is done when this returns).
+
+def figure_traction(soil):
+    """The wheel forces of Motor-B Config-A at s = 1 climbing, Earth (Fig. 6/7 analogue).
+
+    Returns:
+        dict(pull=`WheelForces` per slope x wheel, weight=m g in N), NumPy.
     """
     import terrajax as tj
 
     slopes = np.radians(FIGURE_SLOPES_DEG)
-    concrete = lambda tree: jax.tree_util.tree_map(np.asarray, tree)  # noqa: E731
-    climb = {
-        config: concrete(tj.operating_point(soil, tj.rovers.ishigami2006("B", config), slopes, 0.0))
-        for config in "AB"
-    }
     rover = tj.rovers.ishigami2006("B", "A")
     loads = np.asarray(tj.wheel_loads(rover, slopes, 0.0))
     pull = tj.wheel_forces(
         soil, rover.wheel, loads, np.ones_like(loads), np.zeros_like(loads), throw=False
     )
+    return dict(pull=_concrete(pull), weight=float(rover.mass * rover.gravity))
+
+
+def figure_operating_points(soil):
+    """The operating points behind the figure curves, Earth (their slow part).
+
+    They need the soil only, not the limits, so the report computes them
+    alongside the slope limits. Climbing (heading 0): Config-A and Config-B
+    with Motor-B. Crossing (heading 90 deg, Motor-B, Config-A): each
+    steering case. Every array is NumPy (the work is done when this returns).
+    """
+    import terrajax as tj
+
+    slopes = np.radians(FIGURE_SLOPES_DEG)
+    climb = {
+        config: _concrete(
+            tj.operating_point(soil, tj.rovers.ishigami2006("B", config), slopes, 0.0)
+        )
+        for config in "AB"
+    }
     cross, ratio = {}, None
     for label, steer_deg in STEERING.items():
         steered = tj.rovers.ishigami2006("B", "A", steering=jnp.radians(jnp.array(steer_deg)))
-        op = concrete(tj.operating_point(soil, steered, slopes, math.pi / 2))
+        op = _concrete(tj.operating_point(soil, steered, slopes, math.pi / 2))
         cross[label] = op
         if ratio is None:  # Fig. 8 (b): the first case (no steering)
             ratio = tj.soil_failure_ratio(soil, steered, op.forces, op.loads, slopes, math.pi / 2)
-    return dict(
-        climbing=climb,
-        pull=concrete(pull),
-        weight=float(rover.mass * rover.gravity),
-        crossing=cross,
-        soil_ratio=np.asarray(ratio),
-    )
+    return dict(climbing=climb, crossing=cross, soil_ratio=np.asarray(ratio))
 
 
 def figure_curves(points, climbing, crossing):
@@ -218,7 +229,7 @@ def figure_curves(points, climbing, crossing):
     the soil-failure ratio. Where no steady state exists the curves are NaN.
 
     Args:
-        points: From `figure_operating_points`.
+        points: From `figure_operating_points`, with `figure_traction`'s entries.
         climbing, crossing: The limit rows (`climbing_limits`,
             `crossing_limits`): the curves' limit lines.
     """
