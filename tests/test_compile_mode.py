@@ -71,6 +71,18 @@ def test_a_work_function_decides_the_tier_of_a_grid():
     assert g._cache_size() == 2
 
 
+def test_latency_options_replace_some_of_the_latency_tier_options():
+    g = tj.jit(
+        lambda a: a + 1.0, latency_bound=True, latency_options={"xla_backend_optimization_level": 1}
+    )
+    if g._fast is None:  # a jaxlib without the options: one tier
+        pytest.skip("no compile options on this jaxlib")
+    options = g._fast[1]._options
+    assert options["xla_backend_optimization_level"] == 1
+    assert options["xla_cpu_use_fusion_emitters"] is False  # the rest of the tier's options
+    assert g._top is not g._fast[0]
+
+
 _BOTH_TIERS = """
 import json, sys, jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_enable_x64", True)
