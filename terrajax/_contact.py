@@ -65,6 +65,11 @@ __all__ = [
 DEFAULT_NODES = 8
 #: Nodes per panel of the reference-grade level (error <= 1e-10 of the load).
 REFERENCE_NODES = 24
+#: All four forces evaluate in one panel layout up to this many nodes per panel,
+#: rear and front panels apart above it (`_contact_integrals`). Measured for all
+#: four forces (4096 states, `tj.jit`, session 12): 0.91 against 1.22 us/state
+#: at 8 nodes, equal at 12, 2.41 against 2.00 at 24.
+_SINGLE_LAYOUT_MAX_NODES = 12
 #: Shear boundary-layer panel width, in e-folding widths of the shear factor.
 LAYER_WIDTHS = 6.0
 
@@ -342,31 +347,27 @@ def _contact_integrals(
         out["side_force"] = jnp.sum(weight * lateral, axis=(-2, -1))
         return out
 
-    if normal_only:
-        # One layout for all seven panels, each with its stress-law angle
-        # law_start - law_width * S(u) (front panels: the arc itself): without
-        # the rear/front concatenation XLA fuses the node work into the sum,
-        # measured 18 % faster for F_z although front nodes then evaluate their
-        # sine twice. The four force sums share their integrands, and there
-        # the concatenated layout measured faster (4.9 against 7.5 us/state).
-        # Two sums, rear and front, without the duplicate sine: `wheel_forces`
-        # 4 % faster, but its compile 9 % longer (measured, session 6).
-        def panels(rear_part, front_part):
-            lead = jnp.broadcast_shapes(jnp.shape(rear_part)[:-2], jnp.shape(front_part)[:-2])
-            parts = (rear_part, front_part)
-            return jnp.concatenate(
-                [jnp.broadcast_to(x, lead + jnp.shape(x)[-2:]) for x in parts], axis=-2
-            )
-
-        start, width = panels(start_r, start_f), panels(width_r, width_f)
-        law_start, law_width = panels(eq_start, start_f), panels(-eq_width, width_f)
+    # One layout for all seven panels, each with its stress-law angle
+    # law_start - law_width * S(u) (front panels: the arc itself): without a
+    # rear/front concatenation XLA fuses the node work into the sums, although
+    # front nodes then evaluate their sine twice. That wins for F_z alone
+    # (18 % faster, session 6) and for all four forces at up to 12 nodes; at
+    # more nodes the duplicate sines cost more than the concatenation
+    # (`_SINGLE_LAYOUT_MAX_NODES`).
+    def panels(rear_part, front_part):
+        lead = jnp.broadcast_shapes(jnp.shape(rear_part)[:-2], jnp.shape(front_part)[:-2])
+        parts = (rear_part, front_part)
+        return jnp.concatenate(
+            [jnp.broadcast_to(x, lead + jnp.shape(x)[-2:]) for x in parts], axis=-2
+        )
 
     def node_sums():
-        if normal_only:
+        if normal_only or nodes <= _SINGLE_LAYOUT_MAX_NODES:
             u, wt = panels(u_r, u_f), panels(w_r, w_f)
-            arc = start - width * u
-            sigma = stress(*sin_versine(law_start - law_width * u))
-            return panel_sums(arc, *sin_versine(arc), sigma, width * wt)
+            arc = panels(start_r, start_f) - panels(width_r, width_f) * u
+            law = panels(eq_start, start_f) - panels(-eq_width, width_f) * u
+            sigma = stress(*sin_versine(law))
+            return panel_sums(arc, *sin_versine(arc), sigma, panels(width_r, width_f) * wt)
         arc_r = start_r - width_r * u_r
         sin_r, vers_r = sin_versine(arc_r)
         sigma_r = stress(*sin_versine(eq_start + eq_width * u_r))
