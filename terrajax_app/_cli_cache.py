@@ -48,6 +48,8 @@ ENV_CACHE_DIR = "TERRAJAX_CACHE_DIR"
 #: than to load, and would only grow the folder. JAX's default (1 s) would
 #: leave out many of the project's 0.5-1 s kernels.
 MIN_COMPILE_TIME_S = 0.5
+#: JAX's own variable for that threshold: where it is set, the user's value stands.
+_MIN_TIME_ENV = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"
 
 #: terrajax's own cache of compiled entry points (`terrajax.set_program_cache`),
 #: inside the same folder: a second run loads them without tracing.
@@ -216,7 +218,8 @@ def compilation_cache(no_cache: bool, command: str | None = None) -> Iterator[Pa
         else:
             jax.config.update("jax_enable_compilation_cache", True)
             jax.config.update("jax_compilation_cache_dir", str(path))
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
+            if _MIN_TIME_ENV not in os.environ:  # else JAX has read the user's value
+                jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
             jax.config.update("jax_compilation_cache_max_size", MAX_CACHE_BYTES)
             tj.set_program_cache(path / PROGRAMS_SUBDIR, max_bytes=MAX_CACHE_BYTES)
             if command:

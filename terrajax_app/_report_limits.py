@@ -289,10 +289,12 @@ def _climbing_limit(soil, rover):
 # The climbing limit and its derivative with respect to every soil field, in
 # one function compiled once for all rover configurations and both gravities:
 # the limits and the sensitivities share it, where a plain `max_slope` would
-# compile a second program (6.7 s of the report's 96). Forward mode: the same
-# run time as reverse mode for these ~15 fields, and it compiles in 16 s
-# against 20 s (measured; no transposed program). A module-level function (not
-# the `jacfwd` closure itself), so that terrajax's program cache can key it.
+# compile a second program (6.7 s of the report's 96). Reverse mode: since the
+# wheel-force integrals are rematerialised in reverse mode (session 12) it
+# compiles and runs in 6.7 s (trace, lower, compile, 8 calls) against 7.5-7.8 s
+# for `jacfwd` (6.9-7.2 s before the remat; in session 3 forward mode compiled
+# in 16 s against 20 s). A module-level function (not the `grad` closure
+# itself), so that terrajax's program cache can key it.
 @tj.jit(latency_bound=True)
 def _climbing_limit_and_gradient(soil, rover):
-    return jax.jacfwd(_climbing_limit, has_aux=True)(soil, rover)
+    return jax.grad(_climbing_limit, has_aux=True)(soil, rover)

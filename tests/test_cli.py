@@ -300,7 +300,11 @@ def _sweep_process(out, env, *extra):
 
 def test_second_process_reads_the_cache_and_gives_the_same_numbers(tmp_path, cache_env):
     cache = tmp_path / "cache"
-    env = dict(cache_env, TERRAJAX_CACHE_DIR=str(cache))
+    # Every compilation written (the sweep's compiles in 0.5-0.65 s under the
+    # suite's XLA flags, around the command line's 0.5 s threshold).
+    env = dict(
+        cache_env, TERRAJAX_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0"
+    )
     # An entry written without a size budget (no access-time file): with one,
     # JAX's cache refused every later write until the command line gave it one.
     cache.mkdir()
