@@ -175,7 +175,7 @@ def _concrete(tree):
 
 
 def figure_traction(soil):
-    """The wheel forces of Motor-B Config-A at s = 1 climbing, Earth (Fig. 6/7 analogue).
+    """The wheel forces of Motor-B Config-A at s = 1 climbing, Earth (Fig. 8 (a) analogue).
 
     Returns:
         dict(pull=`WheelForces` per slope x wheel, weight=m g in N), NumPy.
