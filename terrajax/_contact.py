@@ -68,7 +68,9 @@ REFERENCE_NODES = 24
 #: All four forces evaluate in one panel layout up to this many nodes per panel,
 #: rear and front panels apart above it (`_contact_integrals`). Measured for all
 #: four forces (4096 states, `tj.jit`, session 12): 0.91 against 1.22 us/state
-#: at 8 nodes, equal at 12, 2.41 against 2.00 at 24.
+#: at 8 nodes, equal at 12, 2.41 against 2.00 at 24. Their tangents are faster
+#: apart at every node count (forward mode: a 20-log fit batch 1.15 s in one
+#: layout against 0.87 s apart), so derivatives take `split_panels=True`.
 _SINGLE_LAYOUT_MAX_NODES = 12
 #: Shear boundary-layer panel width, in e-folding widths of the shear factor.
 LAYER_WIDTHS = 6.0
@@ -165,6 +167,7 @@ def _contact_integrals(
     *,
     nodes: int = DEFAULT_NODES,
     normal_only: bool = False,
+    split_panels: bool | None = None,
 ):
     """The force integrals of SPEC §5 at a sinkage (elementwise, no validation).
 
@@ -183,6 +186,9 @@ def _contact_integrals(
         gravity: m/s^2.
         nodes: Gauss-Legendre nodes per panel (static).
         normal_only: compute F_z alone (the sinkage solve needs nothing else).
+        split_panels: evaluate all four forces on rear and front panels apart
+            (static; default: above `_SINGLE_LAYOUT_MAX_NODES`). Their
+            derivatives take it at every node count (`forces_at_root`).
 
     Returns:
         dict with normal_force, and unless `normal_only` also drawbar_pull,
@@ -362,7 +368,8 @@ def _contact_integrals(
         )
 
     def node_sums():
-        if normal_only or nodes <= _SINGLE_LAYOUT_MAX_NODES:
+        split = nodes > _SINGLE_LAYOUT_MAX_NODES if split_panels is None else split_panels
+        if normal_only or not split:
             u, wt = panels(u_r, u_f), panels(w_r, w_f)
             arc = panels(start_r, start_f) - panels(width_r, width_f) * u
             law = panels(eq_start, start_f) - panels(-eq_width, width_f) * u
@@ -415,4 +422,6 @@ def _contact_integrals(
 
 #: Traced once per signature: the jaxpr (and JAX's cached transforms of it) is
 #: reused by every solve, gradient and caller that evaluates the quadrature.
-contact_integrals = jax.jit(_contact_integrals, static_argnames=("nodes", "normal_only"))
+contact_integrals = jax.jit(
+    _contact_integrals, static_argnames=("nodes", "normal_only", "split_panels")
+)

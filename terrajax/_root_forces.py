@@ -8,7 +8,6 @@ all the integrals at (p, h) gives dF/dp dp and dF/dh, and
 dF = dF/dp dp + dF/dh dh with dh = (dW - dF_z/dp dp)/(dF_z/dh). Measured:
 the gradient of a sweep 0.27 -> 0.16 s of CPU time, 2.5x its forward pass,
 compiled in 30 % less time (`benchmarks/bench_grad.py`, under load).
-Rematerialising the integrals in reverse mode (session 12): 0.043 -> 0.030 s.
 
 References:
     Implicit function theorem; Blondel et al. (2022), "Efficient and
@@ -57,30 +56,29 @@ def forces_at_root(nodes, soil, wheel, load, slip, slip_angle, gravity, sinkage)
 
 @forces_at_root.defjvp
 def _forces_at_root_jvp(nodes, primals, tangents):
-    # The integrals' tangents along (dp, 0) and (0, 1) at (p, h): reverse mode
-    # then transposes one linear map of the force integrals, instead of the
-    # forces' and the F_z residual's separately. Rematerialised
-    # (`jax.checkpoint`): reverse mode recomputes the integrals' per-node
-    # values in the transpose instead of storing them, which the memory
-    # traffic of (states x panels x nodes) residuals made the slower way
-    # (gradient of a sweep 0.043 -> 0.030 s, session 12); forward mode
-    # (jacfwd, jvp) is the same program either way (fit compile and run
-    # unchanged, measured). No CSE barrier (`prevent_cse=False`): with one the
-    # gradient measured the same, and XLA merging a recomputation with the
-    # forward pass could only undo the remat, never change a value.
+    # One linearisation of all the integrals at (p, h), applied to (dp, 0) and
+    # (0, 1): reverse mode then transposes one linear map of the force
+    # integrals, instead of the forces' and the F_z residual's separately. On
+    # rear and front panels apart (`split_panels`), whose tangents are faster.
+    # Rematerialising the integrals (`jax.checkpoint`, two `jvp`s) made the
+    # reverse pass of a sweep's gradient 0.043 -> 0.030 s but forward mode
+    # slower: a 20-log fit batch 0.84 -> 1.02 s and its compile 0.5 s longer
+    # (session 12, measured): not kept, fits are forward mode.
     soil, wheel, load, slip, slip_angle, gravity, sinkage = primals
     d_soil, d_wheel, d_load, d_slip, d_angle, d_gravity, _ = tangents
 
-    @functools.partial(jax.checkpoint, prevent_cse=False)
     def at(params, h):
         soil_, wheel_, slip_, angle_, gravity_ = params
-        return contact_integrals(soil_, wheel_, h, slip_, angle_, gravity_, nodes=nodes)
+        return contact_integrals(
+            soil_, wheel_, h, slip_, angle_, gravity_, nodes=nodes, split_panels=True
+        )
 
     params = (soil, wheel, slip, slip_angle, gravity)
     zeros = jax.tree_util.tree_map(zero_tangent, params)
     d_params = (d_soil, d_wheel, d_slip, d_angle, d_gravity)
-    out, by_params = jax.jvp(at, (params, sinkage), (d_params, jnp.zeros_like(sinkage)))
-    _, by_sinkage = jax.jvp(at, (params, sinkage), (zeros, jnp.ones_like(sinkage)))
+    out, linear = jax.linearize(at, params, sinkage)
+    by_params = linear(d_params, jnp.zeros_like(sinkage))
+    by_sinkage = linear(zeros, jnp.ones_like(sinkage))
     d_sinkage = (d_load - by_params["normal_force"]) / by_sinkage["normal_force"]
     d_out = {k: by_params[k] + by_sinkage[k] * d_sinkage for k in out}
     return (out, sinkage), (d_out, d_sinkage)

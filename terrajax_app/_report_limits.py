@@ -289,12 +289,11 @@ def _climbing_limit(soil, rover):
 # The climbing limit and its derivative with respect to every soil field, in
 # one function compiled once for all rover configurations and both gravities:
 # the limits and the sensitivities share it, where a plain `max_slope` would
-# compile a second program (6.7 s of the report's 96). Reverse mode: since the
-# wheel-force integrals are rematerialised in reverse mode (session 12) it
-# compiles and runs in 6.7 s (trace, lower, compile, 8 calls) against 7.5-7.8 s
-# for `jacfwd` (6.9-7.2 s before the remat; in session 3 forward mode compiled
-# in 16 s against 20 s). A module-level function (not the `grad` closure
-# itself), so that terrajax's program cache can key it.
+# compile a second program (6.7 s of the report's 96). Reverse mode: traced,
+# lowered, compiled and run for the 8 calls in 6.4-6.5 s against 7.4 s for
+# `jacfwd` (session 12, one thread; in session 3 forward mode compiled in 16 s
+# against 20 s). A module-level function (not the `grad` closure itself), so
+# that terrajax's program cache can key it.
 @tj.jit(latency_bound=True)
 def _climbing_limit_and_gradient(soil, rover):
     return jax.grad(_climbing_limit, has_aux=True)(soil, rover)
