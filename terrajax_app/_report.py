@@ -47,7 +47,7 @@ from ._report_limits import (
     crossing_limits,
     figure_curves,
     figure_operating_points,
-    figure_traction,
+    figure_traction_loads,
     sensitivities,
 )
 
@@ -165,8 +165,14 @@ SWEEP_SLIPS = np.linspace(0.0, 0.8, 41)
 SWEEP_ANGLES_DEG = np.arange(0.0, 31.0, 5.0)
 
 
-def _sweep(fit, fitted, ref_log):
-    """The fitted model over slip x slip angle at the log's median load, plus its rows there."""
+def _model_forces(fit, fitted, ref_log):
+    """The fitted model over slip x slip angle at the log's median load (Fig. 5), with
+    the log's rows there, and the traction at s = 1 of Fig. 8 (a), in one
+    `wheel_forces` call (one compiled program for both; the wheel per state).
+
+    Returns:
+        (sweep results, dict(pull=`WheelForces` per slope x wheel, weight=m g in N)).
+    """
     import terrajax as tj
 
     wheel = ref_log.wheel if ref_log is not None else tj.Wheel(radius=0.09, width=0.11)
@@ -175,21 +181,34 @@ def _sweep(fit, fitted, ref_log):
         if ref_log is not None
         else 64.7
     )
-    sw = tj.sweep(
+    rover, loads = figure_traction_loads()
+    slip, angle = np.meshgrid(SWEEP_SLIPS, np.radians(SWEEP_ANGLES_DEG), indexing="ij")
+    n_sweep, n_pull = slip.size, loads.size
+
+    def both(sweep_part, pull_part):
+        parts = [np.broadcast_to(np.asarray(sweep_part, float), (n_sweep,))]
+        return np.concatenate(parts + [np.broadcast_to(np.asarray(pull_part, float), (n_pull,))])
+
+    forces = tj.wheel_forces(
         fitted,
-        wheel,
-        load=np.array([load]),
-        slip=SWEEP_SLIPS,
-        slip_angle=np.radians(SWEEP_ANGLES_DEG),
+        jax.tree_util.tree_map(both, wheel, rover.wheel),
+        both(load, loads.ravel()),
+        both(slip.ravel(), 1.0),
+        both(angle.ravel(), 0.0),
+        throw=False,
+    )
+    sweep_part, pull = (
+        jax.tree_util.tree_map(lambda x, sl=sl, sh=sh: np.asarray(x)[sl].reshape(sh), forces)
+        for sl, sh in ((slice(None, n_sweep), slip.shape), (slice(n_sweep, None), loads.shape))
     )
     out = dict(
         load_n=load,
         slip=SWEEP_SLIPS,
         slip_angle_deg=SWEEP_ANGLES_DEG,
-        drawbar_pull_n=np.asarray(sw.drawbar_pull)[0],
-        side_force_n=np.asarray(sw.side_force)[0],
-        torque_nm=np.asarray(sw.torque)[0],
-        status=np.asarray(sw.status)[0],
+        drawbar_pull_n=sweep_part.drawbar_pull,
+        side_force_n=sweep_part.side_force,
+        torque_nm=sweep_part.torque,
+        status=sweep_part.status,
         rows=None,
     )
     if fit is not None:
@@ -199,7 +218,7 @@ def _sweep(fit, fitted, ref_log):
         out["rows"] = {
             k: np.asarray(d[k])[near] for k in ("slip", "slip_angle", "drawbar_pull", "side_force")
         }
-    return out
+    return out, dict(pull=pull, weight=float(rover.mass * rover.gravity))
 
 
 def compute_report(
@@ -260,11 +279,9 @@ def compute_report(
             map_job = alongside(_traversability_map, fitted, map_rover)
             began = steps.k + 1
             with steps.step("sweeping the fitted model (Fig. 5) and the traction at s = 1"):
-                sweep = _sweep(fit, fitted, log_list[0] if log_list else None)
+                sweep, traction = _model_forces(fit, fitted, log_list[0] if log_list else None)
                 if on_ready is not None:
                     on_ready({"sweep": sweep})
-                # Here rather than alongside: this thread has less to do.
-                traction = figure_traction(fitted)
             with steps.step(
                 "slope limits climbing and crossing, Earth and Moon",
                 total=2 * (len(PAPER_TABLE2) + len(STEERING)),

@@ -34,7 +34,7 @@ __all__ = [
     "crossing_limits",
     "figure_curves",
     "figure_operating_points",
-    "figure_traction",
+    "figure_traction_loads",
     "finite_or_none",
     "sensitivities",
 ]
@@ -174,21 +174,19 @@ def _concrete(tree):
     return jax.tree_util.tree_map(np.asarray, tree)
 
 
-def figure_traction(soil):
-    """The wheel forces of Motor-B Config-A at s = 1 climbing, Earth (Fig. 8 (a) analogue).
+def figure_traction_loads():
+    """Motor-B Config-A climbing on Earth, and its wheel loads at each figure slope.
+
+    The traction of the Fig. 8 (a) analogue is the `wheel_forces` drawbar
+    pull of these wheels at s = 1, beta = 0 (`figure_curves`, ``"pull"``).
 
     Returns:
-        dict(pull=`WheelForces` per slope x wheel, weight=m g in N), NumPy.
+        (rover, loads in N of shape (slopes, wheels)).
     """
     import terrajax as tj
 
-    slopes = np.radians(FIGURE_SLOPES_DEG)
     rover = tj.rovers.ishigami2006("B", "A")
-    loads = np.asarray(tj.wheel_loads(rover, slopes, 0.0))
-    pull = tj.wheel_forces(
-        soil, rover.wheel, loads, np.ones_like(loads), np.zeros_like(loads), throw=False
-    )
-    return dict(pull=_concrete(pull), weight=float(rover.mass * rover.gravity))
+    return rover, np.asarray(tj.wheel_loads(rover, np.radians(FIGURE_SLOPES_DEG), 0.0))
 
 
 def figure_operating_points(soil):
@@ -229,7 +227,8 @@ def figure_curves(points, climbing, crossing):
     the soil-failure ratio. Where no steady state exists the curves are NaN.
 
     Args:
-        points: From `figure_operating_points`, with `figure_traction`'s entries.
+        points: From `figure_operating_points`, with ``pull`` (the wheel forces
+            at `figure_traction_loads`, s = 1) and ``weight`` (m g, N).
         climbing, crossing: The limit rows (`climbing_limits`,
             `crossing_limits`): the curves' limit lines.
     """
