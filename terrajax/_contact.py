@@ -46,12 +46,12 @@ import math
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ._angles import contact_angles, slip_kinematics
 from ._breakpoints import jx_crossings, sorted_descending
 from ._fastmath import fast_log, sin_versine
 from ._params import Soil, Wheel
+from ._rules import panel_rules
 
 __all__ = [
     "contact_integrals",
@@ -70,45 +70,11 @@ REFERENCE_NODES = 24
 #: four forces (4096 states, `tj.jit`, session 12): 0.91 against 1.22 us/state
 #: at 8 nodes, equal at 12, 2.41 against 2.00 at 24. Their tangents are faster
 #: apart at every node count (forward mode: a 20-log fit batch 1.15 s in one
-#: layout against 0.87 s apart), so derivatives take `split_panels=True`.
+#: layout against 0.87 s apart), so `wheel_forces`' derivative rule takes
+#: `split_panels=True` (`terrajax._root_forces`).
 _SINGLE_LAYOUT_MAX_NODES = 12
 #: Shear boundary-layer panel width, in e-folding widths of the shear factor.
 LAYER_WIDTHS = 6.0
-
-# --------------------------------------------------------------------------
-# Quadrature rule on [0, 1] with endpoint smoothing.
-
-
-def _gauss_legendre(nodes: int) -> tuple[np.ndarray, np.ndarray]:
-    """Gauss-Legendre nodes and weights on [0, 1] (float64 NumPy)."""
-    u, w = np.polynomial.legendre.leggauss(nodes)
-    return 0.5 * (u + 1.0), 0.5 * w
-
-
-def _panel_rules(nodes: int, reversal: bool) -> tuple[np.ndarray, ...]:
-    """Nodes S(u_i) and weights w_i S'(u_i) per panel on [0, 1] (float64 NumPy).
-
-    Returns (rear nodes, rear weights, front nodes, front weights), of shapes
-    (3, nodes) and (4, nodes). Rear panel 0 starts at theta_r (u = 0), front
-    panel 3 ends at theta_f (u = 1): those two ends are singular (module
-    docstring). `reversal`: the rule of states with a skid reversal.
-    """
-    u, w = _gauss_legendre(nodes)
-    if reversal:
-        inner = (u * u * (3.0 - 2.0 * u), w * 6.0 * u * (1.0 - u))  # cubic smoothstep
-        rear_power, front_power = 2, 2
-    else:
-        inner = (u, w)
-        # u^3 at theta_r; at theta_f, where the shear layer lies, 1 - (1 - u)^2
-        # keeps more nodes inside the layer (measured best of powers 2-4).
-        rear_power, front_power = 3, 2
-    a, v = rear_power, 1.0 - u
-    at_rear = (u**a, w * a * u ** (a - 1))
-    a = front_power
-    at_front = (1.0 - v**a, w * a * v ** (a - 1))
-    rear = [at_rear, inner, inner]
-    front = [inner, inner, inner, at_front]
-    return tuple(np.stack([rule[i] for rule in side]) for side in (rear, front) for i in (0, 1))
 
 
 def _shear_factor(a, scale, locked):
@@ -174,7 +140,7 @@ def _contact_integrals(
     The patch [theta_r, theta_f] is cut into three rear panels between
     theta_r and theta_m and four front panels between theta_m and theta_f
     (module docstring; `jx_crossings`); every panel gets `nodes`
-    Gauss-Legendre points after the substitution of `_panel_rules`. Rear
+    Gauss-Legendre points after the substitution of `panel_rules`. Rear
     panels evaluate the stress law at the equivalent angle, front panels at
     the angle itself.
 
@@ -187,8 +153,9 @@ def _contact_integrals(
         nodes: Gauss-Legendre nodes per panel (static).
         normal_only: compute F_z alone (the sinkage solve needs nothing else).
         split_panels: evaluate all four forces on rear and front panels apart
-            (static; default: above `_SINGLE_LAYOUT_MAX_NODES`). Their
-            derivatives take it at every node count (`forces_at_root`).
+            (static; default: above `_SINGLE_LAYOUT_MAX_NODES`). The same sums
+            in another order (equal to rounding); their tangents are faster
+            this way, so `wheel_forces`' derivative rule passes True.
 
     Returns:
         dict with normal_force, and unless `normal_only` also drawbar_pull,
@@ -284,7 +251,7 @@ def _contact_integrals(
         return jnp.asarray(x)[..., None, None]
 
     # Per state: the reversal rule where theta_t is a cut, else the paper rule.
-    paper_rule, reversal_rule = (_panel_rules(nodes, rev) for rev in (False, True))
+    paper_rule, reversal_rule = (panel_rules(nodes, rev) for rev in (False, True))
     u_r, w_r, u_f, w_f = (
         jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
         for a, b in zip(paper_rule, reversal_rule)

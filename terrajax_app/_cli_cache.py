@@ -51,6 +51,18 @@ MIN_COMPILE_TIME_S = 0.5
 #: JAX's own variable for that threshold: where it is set, the user's value stands.
 _MIN_TIME_ENV = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"
 
+
+def _min_compile_time() -> float:
+    """`MIN_COMPILE_TIME_S`, or the user's `JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS` (s)."""
+    raw = os.environ.get(_MIN_TIME_ENV)
+    if raw is None:
+        return MIN_COMPILE_TIME_S
+    try:
+        return float(raw)
+    except ValueError:
+        raise ValueError(f"{_MIN_TIME_ENV}={raw!r}: expected a number of seconds") from None
+
+
 #: terrajax's own cache of compiled entry points (`terrajax.set_program_cache`),
 #: inside the same folder: a second run loads them without tracing.
 PROGRAMS_SUBDIR = "programs"
@@ -218,8 +230,7 @@ def compilation_cache(no_cache: bool, command: str | None = None) -> Iterator[Pa
         else:
             jax.config.update("jax_enable_compilation_cache", True)
             jax.config.update("jax_compilation_cache_dir", str(path))
-            if _MIN_TIME_ENV not in os.environ:  # else JAX has read the user's value
-                jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", _min_compile_time())
             jax.config.update("jax_compilation_cache_max_size", MAX_CACHE_BYTES)
             tj.set_program_cache(path / PROGRAMS_SUBDIR, max_bytes=MAX_CACHE_BYTES)
             if command:

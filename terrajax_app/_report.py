@@ -183,11 +183,13 @@ def _model_forces(fit, fitted, ref_log):
     )
     rover, loads = figure_traction_loads()
     slip, angle = np.meshgrid(SWEEP_SLIPS, np.radians(SWEEP_ANGLES_DEG), indexing="ij")
-    n_sweep, n_pull = slip.size, loads.size
+    n_sweep = slip.size
 
     def both(sweep_part, pull_part):
+        # A rover's wheel fields may be per wheel: they broadcast against (slope, wheel).
         parts = [np.broadcast_to(np.asarray(sweep_part, float), (n_sweep,))]
-        return np.concatenate(parts + [np.broadcast_to(np.asarray(pull_part, float), (n_pull,))])
+        pull = np.broadcast_to(np.asarray(pull_part, float), loads.shape).ravel()
+        return np.concatenate(parts + [pull])
 
     forces = tj.wheel_forces(
         fitted,

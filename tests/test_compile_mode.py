@@ -81,6 +81,9 @@ def test_latency_options_replace_some_of_the_latency_tier_options():
     assert options["xla_backend_optimization_level"] == 1
     assert options["xla_cpu_use_fusion_emitters"] is False  # the rest of the tier's options
     assert g._top is not g._fast[0]
+    # The override is this entry point's only.
+    plain = tj.jit(lambda a: a + 1.0, latency_bound=True)
+    assert plain._fast[1]._options["xla_backend_optimization_level"] == 0
 
 
 _BOTH_TIERS = """

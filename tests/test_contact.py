@@ -73,6 +73,26 @@ def test_forces_at_sinkage_match_reference_float64(at_sinkage_cases, nodes, tol)
         np.testing.assert_allclose(getattr(ours, k), theirs[k], rtol=1e-13, atol=1e-15)
 
 
+@pytest.mark.parametrize("nodes", [tj.DEFAULT_NODES, 12, tj.REFERENCE_NODES])
+def test_the_two_panel_layouts_give_the_same_integrals(at_sinkage_cases, nodes):
+    """All four forces in one (panel, node) layout and on rear and front panels
+    apart (the derivatives' layout) are the same sums in another order: equal to
+    rounding, 1e-13 of each state's force scale."""
+    soils, slip, beta, radius, width, sinkage, theirs = at_sinkage_cases
+    wheel = tj.Wheel(radius=radius, width=width)
+    one, apart = (
+        tj.kernels.contact_integrals(
+            stack(soils), wheel, sinkage, slip, beta, 9.80665, nodes=nodes, split_panels=split
+        )
+        for split in (False, True)
+    )
+    scale = np.asarray(theirs["scale"])
+    for k in ("drawbar_pull", "side_force", "normal_force"):
+        assert np.max(np.abs(np.asarray(one[k]) - np.asarray(apart[k])) / scale) <= 1e-13, k
+    torque = np.abs(np.asarray(one["torque"]) - np.asarray(apart["torque"]))
+    assert np.max(torque / (scale * np.asarray(radius))) <= 1e-13
+
+
 def test_forces_at_sinkage_float32(at_sinkage_cases):
     soils, slip, beta, radius, width, sinkage, theirs = at_sinkage_cases
     ours = tj.forces_at_sinkage(

@@ -326,6 +326,10 @@ def test_a_map_compiles_for_latency_by_its_cell_count(monkeypatch):
     from terrajax import _traversability
 
     jitted = _traversability._map_cells_jit
+    if getattr(jitted, "_fast", None) is None:  # a jaxlib without the options: one tier
+        pytest.skip("no compile options on this jaxlib")
+    # Its latency tier keeps LLVM at -O1 (its own override of the tier's -O0).
+    assert jitted._fast[1]._options["xla_backend_optimization_level"] == 1
     monkeypatch.setattr(jitted, "_calls", 0)  # as in a fresh process ("auto" mode)
     rover = tj.rovers.ishigami2006("B", "A")
 

@@ -1,0 +1,47 @@
+"""Quadrature rules of the contact panels on [0, 1] (NumPy, at trace time).
+
+Gauss-Legendre nodes after a change of variables S(u) per panel: plain
+inside the panels, one-sided integer powers at the two singular ends of the
+patch (theta_r, theta_f), the cubic smoothstep inside the panels of a
+skid-reversal state; `terrajax._contact` explains why and gives the
+measured errors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["gauss_legendre", "panel_rules"]
+
+
+def gauss_legendre(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [0, 1] (float64 NumPy)."""
+    u, w = np.polynomial.legendre.leggauss(nodes)
+    return 0.5 * (u + 1.0), 0.5 * w
+
+
+def panel_rules(nodes: int, reversal: bool) -> tuple[np.ndarray, ...]:
+    """Nodes S(u_i) and weights w_i S'(u_i) per panel on [0, 1] (float64 NumPy).
+
+    Returns (rear nodes, rear weights, front nodes, front weights), of shapes
+    (3, nodes) and (4, nodes). Rear panel 0 starts at theta_r (u = 0), front
+    panel 3 ends at theta_f (u = 1): those two ends are singular (module
+    docstring; `terrajax._contact`). `reversal`: the rule of states with a skid
+    reversal.
+    """
+    u, w = gauss_legendre(nodes)
+    if reversal:
+        inner = (u * u * (3.0 - 2.0 * u), w * 6.0 * u * (1.0 - u))  # cubic smoothstep
+        rear_power, front_power = 2, 2
+    else:
+        inner = (u, w)
+        # u^3 at theta_r; at theta_f, where the shear layer lies, 1 - (1 - u)^2
+        # keeps more nodes inside the layer (measured best of powers 2-4).
+        rear_power, front_power = 3, 2
+    a, v = rear_power, 1.0 - u
+    at_rear = (u**a, w * a * u ** (a - 1))
+    a = front_power
+    at_front = (1.0 - v**a, w * a * v ** (a - 1))
+    rear = [at_rear, inner, inner]
+    front = [inner, inner, inner, at_front]
+    return tuple(np.stack([rule[i] for rule in side]) for side in (rear, front) for i in (0, 1))
