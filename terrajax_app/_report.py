@@ -194,7 +194,7 @@ def _model_forces(fit, fitted, ref_log):
     forces = tj.wheel_forces(
         fitted,
         jax.tree_util.tree_map(both, wheel, rover.wheel),
-        both(load, loads.ravel()),
+        both(load, loads),
         both(slip.ravel(), 1.0),
         both(angle.ravel(), 0.0),
         throw=False,

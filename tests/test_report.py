@@ -79,6 +79,38 @@ def test_limits_in_report_agree_with_max_slope(default_report):
 
 
 @pytest.mark.slow
+def test_sweep_and_traction_in_report_agree_with_the_kernel(default_report):
+    """The report evaluates its Fig. 5 sweep and its Fig. 8 (a) traction in one
+    `wheel_forces` call with the wheel per state: the same numbers as `tj.sweep`
+    on the log's wheel and `tj.wheel_forces` on the rover's (1e-10 of the load;
+    the traction is rounded to 1e-4 N in the results)."""
+    import jax
+
+    _, results = default_report
+    soil = tj.Soil(**results["soil"])
+    log = results["logs"][0]
+    sweep = results["sweep"]
+    with jax.enable_x64(True):
+        ref = tj.sweep(
+            soil,
+            tj.Wheel(radius=log["radius_m"], width=log["width_m"]),
+            load=np.array([sweep["load_n"]]),
+            slip=np.asarray(sweep["slip"]),
+            slip_angle=np.radians(sweep["slip_angle_deg"]),
+        )
+        ours = np.asarray(sweep["drawbar_pull_n"], float)
+        assert np.max(np.abs(ours - np.asarray(ref.drawbar_pull)[0])) <= 1e-10 * sweep["load_n"]
+        rover = tj.rovers.ishigami2006("B", "A")
+        climb = results["figures"]["traction"]["climbing"]
+        loads = np.asarray(tj.wheel_loads(rover, np.radians(climb["slopes_deg"]), 0.0))
+        pull = tj.wheel_forces(soil, rover.wheel, loads, 1.0, 0.0, throw=False)
+        expected = np.where(
+            np.asarray(pull.status).max(-1) == 0, np.asarray(pull.drawbar_pull).sum(-1), np.nan
+        )
+    np.testing.assert_allclose(np.asarray(climb["traction_n"], float), expected, atol=1e-4)
+
+
+@pytest.mark.slow
 def test_fitted_soil_within_error_bars_of_truth(default_report):
     _, results = default_report
     fit, truth = results["fit"], results["truth"]
