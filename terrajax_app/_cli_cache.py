@@ -39,6 +39,7 @@ __all__ = [
     "default_cache_dir",
     "resolve_cache_dir",
     "compilation_cache",
+    "programs_recorded",
 ]
 
 ENV_NO_CACHE = "TERRAJAX_NO_CACHE"
@@ -183,6 +184,16 @@ def _write_manifest(path: Path, stamp: str, keys: list[str]) -> None:
             pass
 
 
+_recorded = [False]
+
+
+def programs_recorded() -> bool:
+    """Whether the running command loads the programs its previous run recorded
+    (a warm run: `compilation_cache` found its manifest), so that nothing it
+    calls should need compiling."""
+    return _recorded[0]
+
+
 @contextmanager
 def compilation_cache(no_cache: bool, command: str | None = None) -> Iterator[Path | None]:
     """Enable (or disable) JAX's persistent cache for the duration of one command.
@@ -236,7 +247,9 @@ def compilation_cache(no_cache: bool, command: str | None = None) -> Iterator[Pa
             if command:
                 stamp = tj.program_cache_stamp(*_PACKAGES)
                 manifest = _manifest(path, command)
-                preload = tj.preload_programs(_read_manifest(manifest, stamp))
+                recorded = _read_manifest(manifest, stamp)
+                _recorded[0] = bool(recorded)
+                preload = tj.preload_programs(recorded)
         yield path
         if preload is not None:
             # In sorted order: with two threads the order of first use varies.
@@ -244,6 +257,7 @@ def compilation_cache(no_cache: bool, command: str | None = None) -> Iterator[Pa
             if used and used != sorted(set(_read_manifest(manifest, stamp))):
                 _write_manifest(manifest, stamp, used)
     finally:
+        _recorded[0] = False
         for name, value in saved.items():
             jax.config.update(name, value)
         tj.set_program_cache(saved_programs, max_bytes=saved_budget)

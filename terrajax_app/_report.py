@@ -14,6 +14,8 @@ are `terrajax_app._report_limits`'s. Everything runs in this process, each
 step printed with its time; the figure curves' operating points and the map
 need only the fitted soil, so a second thread computes them while the sweep
 and the slope limits run (their steps then print the wait and the work).
+In a cold run that thread first compiles its programs and the crossing
+limits' on the initial soil while the fit runs (`_compile_alongside`).
 `terrajax_app._report_render` turns the results into the files; they are
 staged beside `out_dir` and swapped in as one set (`terrajax_app._outdir`),
 so a failure or a kill leaves `out_dir` as it was.
@@ -35,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._cli_cache import programs_recorded
 from ._cli_common import FitRejected
 from ._outdir import StagedOutput
 from ._progress import Steps
@@ -47,7 +50,7 @@ from ._report_limits import (
     crossing_limits,
     figure_curves,
     figure_operating_points,
-    figure_traction_loads,
+    model_forces,
     sensitivities,
 )
 
@@ -119,6 +122,30 @@ def _fit(logs, initial, steps, force):
     return result, problems
 
 
+#: The soil the second thread compiles on while the fit runs (any valid soil).
+_START = "ishigami2006-regolith"
+
+
+class _NoProgress:
+    def advance(self, n=1):
+        pass
+
+
+def _compile_alongside(soil, rover):
+    """Compile (and run) on `soil`, while the fit runs, the second thread's programs
+    and the crossing limits' (which the main thread then reuses).
+
+    Measured (`terrajax report --no-cache`, 2-core CPU, session 12): 21.8-22.0
+    s in all against 25-28 s; the fit itself takes ~2 s longer. An error here
+    stays in its unread future: the calls on the fitted soil compile instead.
+    """
+    figure_operating_points(soil)
+    _traversability_map(soil, rover)
+    import terrajax as tj
+
+    crossing_limits(soil, "earth", tj.EARTH, _NoProgress())
+
+
 def _traversability_map(soil, rover):
     import terrajax as tj
 
@@ -161,66 +188,6 @@ def _canonical(soil):
 
 SLOPES_DEG = np.arange(0.0, 40.5, 1.0)
 HEADINGS_DEG = np.arange(0.0, 361.0, 10.0)
-SWEEP_SLIPS = np.linspace(0.0, 0.8, 41)
-SWEEP_ANGLES_DEG = np.arange(0.0, 31.0, 5.0)
-
-
-def _model_forces(fit, fitted, ref_log):
-    """The fitted model over slip x slip angle at the log's median load (Fig. 5), with
-    the log's rows there, and the traction at s = 1 of Fig. 8 (a), in one
-    `wheel_forces` call (one compiled program for both; the wheel per state).
-
-    Returns:
-        (sweep results, dict(pull=`WheelForces` per slope x wheel, weight=m g in N)).
-    """
-    import terrajax as tj
-
-    wheel = ref_log.wheel if ref_log is not None else tj.Wheel(radius=0.09, width=0.11)
-    load = (
-        float(np.median(np.asarray(ref_log.load)[np.asarray(ref_log.mask)]))
-        if ref_log is not None
-        else 64.7
-    )
-    rover, loads = figure_traction_loads()
-    slip, angle = np.meshgrid(SWEEP_SLIPS, np.radians(SWEEP_ANGLES_DEG), indexing="ij")
-    n_sweep = slip.size
-
-    def both(sweep_part, pull_part):
-        # A rover's wheel fields may be per wheel: they broadcast against (slope, wheel).
-        parts = [np.broadcast_to(np.asarray(sweep_part, float), (n_sweep,))]
-        pull = np.broadcast_to(np.asarray(pull_part, float), loads.shape).ravel()
-        return np.concatenate(parts + [pull])
-
-    forces = tj.wheel_forces(
-        fitted,
-        jax.tree_util.tree_map(both, wheel, rover.wheel),
-        both(load, loads),
-        both(slip.ravel(), 1.0),
-        both(angle.ravel(), 0.0),
-        throw=False,
-    )
-    sweep_part, pull = (
-        jax.tree_util.tree_map(lambda x, sl=sl, sh=sh: np.asarray(x)[sl].reshape(sh), forces)
-        for sl, sh in ((slice(None, n_sweep), slip.shape), (slice(n_sweep, None), loads.shape))
-    )
-    out = dict(
-        load_n=load,
-        slip=SWEEP_SLIPS,
-        slip_angle_deg=SWEEP_ANGLES_DEG,
-        drawbar_pull_n=sweep_part.drawbar_pull,
-        side_force_n=sweep_part.side_force,
-        torque_nm=sweep_part.torque,
-        status=sweep_part.status,
-        rows=None,
-    )
-    if fit is not None:
-        d = fit.data
-        # Only the rows at the plotted load (the lines are for one load).
-        near = np.abs(np.asarray(d["load"]) / load - 1.0) < 0.05
-        out["rows"] = {
-            k: np.asarray(d[k])[near] for k in ("slip", "slip_angle", "drawbar_pull", "side_force")
-        }
-    return out, dict(pull=pull, weight=float(rover.mass * rover.gravity))
 
 
 def compute_report(
@@ -266,54 +233,60 @@ def compute_report(
     if not log_list:
         steps.step_skipped("no logs: using the given soil as is")
 
-    with jax.enable_x64(True):
+    with jax.enable_x64(True), _alongside() as alongside:
+        if log_list and not programs_recorded():
+            # While this thread fits, the second one compiles its programs on the
+            # initial soil: a soil's fields are scalars, so the fitted soil's
+            # calls below reuse them (their answers on the initial soil are
+            # dropped). Not in a warm run, which loads them instead.
+            start = _canonical(given_soil if given_soil is not None else tj.soils.get(_START))
+            alongside(_compile_alongside, start, map_rover)
         fit, problems = _fit(log_list, given_soil, steps, force) if log_list else (None, [])
         if fit is None:
             steps.step_skipped("no fit")
         fitted = _canonical(fit.soil if fit is not None else given_soil)
 
         # The figure curves' operating points and the map need the fitted soil
-        # only: a second thread computes them while this one sweeps and solves
+        # only: the second thread computes them while this one sweeps and solves
         # the slope limits. XLA compiles and runs without holding the GIL, so
         # two compilations use both cores (most of a first run is compilation).
-        with _alongside() as alongside:
-            points_job = alongside(figure_operating_points, fitted)
-            map_job = alongside(_traversability_map, fitted, map_rover)
-            began = steps.k + 1
-            with steps.step("sweeping the fitted model (Fig. 5) and the traction at s = 1"):
-                sweep, traction = _model_forces(fit, fitted, log_list[0] if log_list else None)
-                if on_ready is not None:
-                    on_ready({"sweep": sweep})
-            with steps.step(
-                "slope limits climbing and crossing, Earth and Moon",
-                total=2 * (len(PAPER_TABLE2) + len(STEERING)),
-            ) as tick:
-                climbing, crossing = [], []
-                for name, g in (("earth", tj.EARTH), ("moon", tj.MOON)):
-                    rows, gradients = climbing_limits(fitted, name, g, tick)
-                    climbing += rows
-                    crossing += crossing_limits(fitted, name, g, tick)
-                    if name == "earth":
-                        earth_gradients = gradients
-            alongside_s = {}
+        points_job = alongside(figure_operating_points, fitted)
+        map_job = alongside(_traversability_map, fitted, map_rover)
+        began = steps.k + 1
+        with steps.step("sweeping the fitted model (Fig. 5) and the traction at s = 1"):
+            sweep, traction = model_forces(fit, fitted, log_list[0] if log_list else None)
+            if on_ready is not None:
+                on_ready({"sweep": sweep})
+        with steps.step(
+            "slope limits climbing and crossing, Earth and Moon",
+            total=2 * (len(PAPER_TABLE2) + len(STEERING)),
+        ) as tick:
+            climbing, crossing = [], []
+            for name, g in (("earth", tj.EARTH), ("moon", tj.MOON)):
+                rows, gradients = climbing_limits(fitted, name, g, tick)
+                climbing += rows
+                crossing += crossing_limits(fitted, name, g, tick)
+                if name == "earth":
+                    earth_gradients = gradients
+        alongside_s = {}
 
-            def collect(job, label, tick):
-                out, alongside_s[label] = job.result()
-                tick.done(
-                    f"{label}: computed alongside steps {began}-{steps.k - 1} "
-                    f"in {alongside_s[label]:.1f} s"
-                )
-                return out
+        def collect(job, label, tick):
+            out, alongside_s[label] = job.result()
+            tick.done(
+                f"{label}: computed alongside steps {began}-{steps.k - 1} "
+                f"in {alongside_s[label]:.1f} s"
+            )
+            return out
 
-            label = "figure curves (Figs. 6/7, 8, 11 analogues)"
-            with steps.step(label) as tick:
-                points = {**collect(points_job, label, tick), **traction}
-                figures = figure_curves(points, climbing, crossing)
-            label = f"traversability map, {len(SLOPES_DEG)} slopes x {len(HEADINGS_DEG)} headings"
-            with steps.step(label) as tick:
-                if on_ready is not None:  # meanwhile, in this step's time
-                    on_ready({"figures": figures})
-                tmap = collect(map_job, label, tick)
+        label = "figure curves (Figs. 6/7, 8, 11 analogues)"
+        with steps.step(label) as tick:
+            points = {**collect(points_job, label, tick), **traction}
+            figures = figure_curves(points, climbing, crossing)
+        label = f"traversability map, {len(SLOPES_DEG)} slopes x {len(HEADINGS_DEG)} headings"
+        with steps.step(label) as tick:
+            if on_ready is not None:  # meanwhile, in this step's time
+                on_ready({"figures": figures})
+            tmap = collect(map_job, label, tick)
         with steps.step(
             "sensitivities and propagated uncertainty",
             total=len(PAPER_TABLE2) if fit is not None else None,

@@ -1,5 +1,8 @@
 """`terrajax report`, the paper-comparison half: slope limits, sensitivities, figure curves.
 
+Also the model's Fig. 5 sweep beside the log's rows and the Fig. 8 (a)
+traction, evaluated in one call (`model_forces`).
+
 For the paper's rover configurations (`terrajax.rovers.ishigami2006`) on a
 given soil: the climbing limits (Table 2 analogue) and the crossing limits
 for each steering case (Fig. 11 analogue), each row beside the paper's value
@@ -35,6 +38,9 @@ __all__ = [
     "figure_curves",
     "figure_operating_points",
     "figure_traction_loads",
+    "model_forces",
+    "SWEEP_SLIPS",
+    "SWEEP_ANGLES_DEG",
     "finite_or_none",
     "sensitivities",
 ]
@@ -296,3 +302,65 @@ def _climbing_limit(soil, rover):
 @tj.jit(latency_bound=True)
 def _climbing_limit_and_gradient(soil, rover):
     return jax.grad(_climbing_limit, has_aux=True)(soil, rover)
+
+
+SWEEP_SLIPS = np.linspace(0.0, 0.8, 41)
+SWEEP_ANGLES_DEG = np.arange(0.0, 31.0, 5.0)
+
+
+def model_forces(fit, fitted, ref_log):
+    """The fitted model over slip x slip angle at the log's median load (Fig. 5), with
+    the log's rows there, and the traction at s = 1 of Fig. 8 (a), in one
+    `wheel_forces` call (one compiled program for both; the wheel per state).
+
+    Returns:
+        (sweep results, dict(pull=`WheelForces` per slope x wheel, weight=m g in N)).
+    """
+    import terrajax as tj
+
+    wheel = ref_log.wheel if ref_log is not None else tj.Wheel(radius=0.09, width=0.11)
+    load = (
+        float(np.median(np.asarray(ref_log.load)[np.asarray(ref_log.mask)]))
+        if ref_log is not None
+        else 64.7
+    )
+    rover, loads = figure_traction_loads()
+    slip, angle = np.meshgrid(SWEEP_SLIPS, np.radians(SWEEP_ANGLES_DEG), indexing="ij")
+    n_sweep = slip.size
+
+    def both(sweep_part, pull_part):
+        # A rover's wheel fields may be per wheel: they broadcast against (slope, wheel).
+        parts = [np.broadcast_to(np.asarray(sweep_part, float), (n_sweep,))]
+        pull = np.broadcast_to(np.asarray(pull_part, float), loads.shape).ravel()
+        return np.concatenate(parts + [pull])
+
+    forces = tj.wheel_forces(
+        fitted,
+        jax.tree_util.tree_map(both, wheel, rover.wheel),
+        both(load, loads),
+        both(slip.ravel(), 1.0),
+        both(angle.ravel(), 0.0),
+        throw=False,
+    )
+    sweep_part, pull = (
+        jax.tree_util.tree_map(lambda x, sl=sl, sh=sh: np.asarray(x)[sl].reshape(sh), forces)
+        for sl, sh in ((slice(None, n_sweep), slip.shape), (slice(n_sweep, None), loads.shape))
+    )
+    out = dict(
+        load_n=load,
+        slip=SWEEP_SLIPS,
+        slip_angle_deg=SWEEP_ANGLES_DEG,
+        drawbar_pull_n=sweep_part.drawbar_pull,
+        side_force_n=sweep_part.side_force,
+        torque_nm=sweep_part.torque,
+        status=sweep_part.status,
+        rows=None,
+    )
+    if fit is not None:
+        d = fit.data
+        # Only the rows at the plotted load (the lines are for one load).
+        near = np.abs(np.asarray(d["load"]) / load - 1.0) < 0.05
+        out["rows"] = {
+            k: np.asarray(d[k])[near] for k in ("slip", "slip_angle", "drawbar_pull", "side_force")
+        }
+    return out, dict(pull=pull, weight=float(rover.mass * rover.gravity))
