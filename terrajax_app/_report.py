@@ -94,10 +94,9 @@ def _load_logs(paths, steps):
     return logs
 
 
-def _fit(logs, initial, steps, force):
+def _check_rows(logs):
+    """Enough rows for the fit (checked before any compiling starts)."""
     import fitting
-
-    from ._cli_fit import fit_problems
 
     n_rows = sum(int(lg.n_rows) for lg in logs)
     n_free = len(fitting.DEFAULT_FREE)
@@ -106,6 +105,13 @@ def _fit(logs, initial, steps, force):
             f"{n_rows} log row{'s' if n_rows != 1 else ''}, fewer than the "
             f"{n_free} fitted soil parameters ({', '.join(fitting.DEFAULT_FREE)})"
         )
+
+
+def _fit(logs, initial, steps, force):
+    import fitting
+
+    from ._cli_fit import fit_problems
+
     with steps.step("fitting the soil") as tick, warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", fitting.IdentifiabilityWarning)
         result = fitting.fit_soil(logs if len(logs) > 1 else logs[0], initial=initial)
@@ -233,6 +239,8 @@ def compute_report(
     if not log_list:
         steps.step_skipped("no logs: using the given soil as is")
 
+    if log_list:
+        _check_rows(log_list)
     with jax.enable_x64(True), _alongside() as alongside:
         if log_list and not programs_recorded():
             # While this thread fits, the second one compiles its programs on the
