@@ -188,9 +188,10 @@ _recorded = [False]
 
 
 def programs_recorded() -> bool:
-    """Whether the running command loads the programs its previous run recorded
-    (a warm run: `compilation_cache` found its manifest), so that nothing it
-    calls should need compiling."""
+    """Whether the running command's previous run recorded its programs (a warm
+    run: `compilation_cache` found its manifest, and is loading what it lists),
+    so that its calls should need no compiling. Files pruned from the cache
+    since, or other inputs than the previous run's, are compiled after all."""
     return _recorded[0]
 
 

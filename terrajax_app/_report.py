@@ -137,19 +137,23 @@ class _NoProgress:
         pass
 
 
-def _compile_alongside(soil, rover):
-    """Compile (and run) on `soil`, while the fit runs, the second thread's programs
-    and the crossing limits' (which the main thread then reuses).
+def _compile_alongside(submit, soil, rover):
+    """Queue on the second thread, while the fit runs, its programs on `soil` and
+    the crossing limits' (which the main thread then reuses); answers dropped.
 
+    Three jobs, so that an error or Ctrl-C in the fit cancels the ones not
+    started (at most one is left to finish before the process exits). Their
+    calls count towards each entry point's `LATENCY_CALLS` (`terrajax._jit`):
+    a second report in the same process reaches the throughput tier sooner.
     Measured (`terrajax report --no-cache`, 2-core CPU, session 12): 21.8-22.0
-    s in all against 25-28 s; the fit itself takes ~2 s longer. An error here
-    stays in its unread future: the calls on the fitted soil compile instead.
+    s in all against 25-28 s; the fit itself takes ~2 s longer. An error in a
+    job stays in its unread future: the calls on the fitted soil compile instead.
     """
-    figure_operating_points(soil)
-    _traversability_map(soil, rover)
     import terrajax as tj
 
-    crossing_limits(soil, "earth", tj.EARTH, _NoProgress())
+    submit(figure_operating_points, soil)
+    submit(_traversability_map, soil, rover)
+    submit(crossing_limits, soil, "earth", tj.EARTH, _NoProgress())
 
 
 def _traversability_map(soil, rover):
@@ -248,7 +252,7 @@ def compute_report(
             # calls below reuse them (their answers on the initial soil are
             # dropped). Not in a warm run, which loads them instead.
             start = _canonical(given_soil if given_soil is not None else tj.soils.get(_START))
-            alongside(_compile_alongside, start, map_rover)
+            _compile_alongside(alongside, start, map_rover)
         fit, problems = _fit(log_list, given_soil, steps, force) if log_list else (None, [])
         if fit is None:
             steps.step_skipped("no fit")
