@@ -3,6 +3,8 @@
 from ._fit import DEFAULT_FREE as DEFAULT_FREE
 from ._fit import default_free as default_free
 from ._fit import default_starts as default_starts
+from ._fit import default_plan as default_plan
+from ._fit import StartPlan as StartPlan
 from ._fit import AngleStats as AngleStats
 from ._fit import FitOptions as FitOptions
 from ._fit import FitResult as FitResult

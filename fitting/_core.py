@@ -182,7 +182,7 @@ def _lbfgs_screen(fn, u_starts, steps):
     return ends, jax.vmap(loss)(ends)
 
 
-def _multistart(fn, u_starts, screen_x, screen_cost, n_screen, ctl: Controls, cfg: Config):
+def _multistart(fn, u_starts, screen_x, screen_cost, n_screen, ctl: Controls, cfg: Config, carries):
     """Screen, then run the best `ctl.polish` screened starts to completion.
 
     One `lax.scan` over ``n_screen + k`` jobs, each a single-start
@@ -190,7 +190,10 @@ def _multistart(fn, u_starts, screen_x, screen_cost, n_screen, ctl: Controls, cf
     screens start j for `ctl.screen_iter` iterations; the following jobs
     polish the screened end points in order of their screened cost, at most
     `ctl.max_iter` iterations each, and the lowest *final* cost wins (the
-    best start after screening is often not the best at the end). Runs past
+    best start after screening is often not the best at the end) among the
+    runs whose end point `carries` (every row's sinkage solve succeeds: a
+    lower cost with rows the wheel cannot carry is no answer), or among all
+    runs when none does. Runs past
     `ctl.polish`, and of starts whose screening cost is not finite, get 0
     iterations (nothing is evaluated). When no start has a finite screened
     cost the first start is polished, which reports the failure.
@@ -218,7 +221,7 @@ def _multistart(fn, u_starts, screen_x, screen_cost, n_screen, ctl: Controls, cf
     nan = jnp.full((k,), jnp.nan, u_starts.dtype)
 
     def job(carry, j):
-        sx, sc, final, best = carry
+        sx, sc, final, best, best_ok = carry
         screening = j < n_screen
         rank = jnp.clip(j - n_screen, 0, k - 1)
         order = jnp.argsort(jnp.where(jnp.isnan(sc), jnp.inf, sc))  # stable: ties keep order
@@ -236,12 +239,15 @@ def _multistart(fn, u_starts, screen_x, screen_cost, n_screen, ctl: Controls, cf
         sx = jnp.where(screening, sx.at[js].set(sol.x), sx)
         sc = jnp.where(screening, sc.at[js].set(sol.cost), sc)
         final = jnp.where(~screening & polish, final.at[idx].set(sol.cost), final)
-        take = ~screening & polish & ((rank == 0) | (sol.cost < best.cost))
+        ok = carries(sol)
+        better = (ok & ~best_ok) | ((ok == best_ok) & (sol.cost < best.cost))
+        take = ~screening & polish & ((rank == 0) | better)
         best = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), sol, best)
-        return (sx, sc, final, best), None
+        best_ok = jnp.where(take, ok, best_ok)
+        return (sx, sc, final, best, best_ok), None
 
-    (_, sc, final, best), _ = jax.lax.scan(
-        job, (screen_x, screen_cost, nan, best0), jnp.arange(n_screen + k)
+    (_, sc, final, best, _), _ = jax.lax.scan(
+        job, (screen_x, screen_cost, nan, best0, jnp.array(False)), jnp.arange(n_screen + k)
     )
     return best, sc, final
 
@@ -249,6 +255,11 @@ def _multistart(fn, u_starts, screen_x, screen_cost, n_screen, ctl: Controls, cf
 def fit_core(u_starts, scales, base, rows: Rows, gravity, ctl: Controls, cfg: Config):
     """Screen every start, polish the best few, covariance at the optimum."""
     fn = lambda u: normal_equations(u, scales, base, rows, gravity, cfg)  # noqa: E731
+    used = rows.weight[:, 0] > 0
+
+    def carries(sol):
+        return jnp.all(jnp.where(used, sol.aux[1] == 0, True)) & jnp.isfinite(sol.cost)
+
     k = u_starts.shape[0]
     if k == 1:
         callback = None
@@ -268,10 +279,12 @@ def fit_core(u_starts, scales, base, rows: Rows, gravity, ctl: Controls, cfg: Co
     elif cfg.screen == "lbfgs" and cfg.lbfgs_steps > 0:
         ends, costs = _lbfgs_screen(fn, u_starts, cfg.lbfgs_steps)
         costs = jnp.where(jnp.isnan(costs), jnp.inf, costs)
-        sol, start_costs, final_costs = _multistart(fn, u_starts, ends, costs, 0, ctl, cfg)
+        sol, start_costs, final_costs = _multistart(fn, u_starts, ends, costs, 0, ctl, cfg, carries)
     else:
         inf = jnp.full((k,), jnp.inf, u_starts.dtype)
-        sol, start_costs, final_costs = _multistart(fn, u_starts, u_starts, inf, k, ctl, cfg)
+        sol, start_costs, final_costs = _multistart(
+            fn, u_starts, u_starts, inf, k, ctl, cfg, carries
+        )
         # No screening (screen_iter = 0): only the first start ran.
         start_costs = jnp.where(ctl.screen_iter > 0, start_costs, jnp.nan)
     u = sol.x

@@ -47,7 +47,8 @@ from ._core import (
     set_progress,
 )
 from ._log import WheelLog, WheelLogBatch, select
-from ._options import FitOptions, resolve_options
+from ._design import StartPlan, default_plan, default_starts
+from ._options import FitOptions, resolve_options, with_plan
 from ._fit_result import make_result
 from ._result import AngleStats, FitResult, IdentifiabilityWarning
 from ._rows import (
@@ -60,7 +61,7 @@ from ._rows import (
     row_labels,
 )
 from ._start import resolve_soil, setup
-from ._transforms import DEFAULT_FREE, Spec, default_free, default_starts
+from ._transforms import DEFAULT_FREE, Spec, default_free
 
 __all__ = [
     "fit_soil",
@@ -72,6 +73,8 @@ __all__ = [
     "FitOptions",
     "default_free",
     "default_starts",
+    "default_plan",
+    "StartPlan",
 ]
 
 
@@ -169,8 +172,9 @@ def fit_soil(
     rows = joint_rows(logs, opts.rel_floor)
     if free is None:
         free = default_free(rows.slip, rows.grouser_height)
+    opts = with_plan(opts, [f for f in free if f not in (fixed or {})])
     base, spec, scales, u_starts, combined, notes = setup(
-        initial, free, fixed, rows.width, opts.starts, opts.bounds
+        initial, free, fixed, rows.width, opts.starts, opts.bounds, opts.design
     )
     _check_rows(rows.slip.shape[0], spec, len(excluded))
     length, chunk = bucket(rows.slip.shape[0], int(opts.chunk_size))
@@ -255,10 +259,11 @@ def fit_soil_batch(
             np.concatenate([p.slip for p in parts]),
             np.concatenate([p.grouser_height for p in parts]),
         )
+    opts = with_plan(opts, [f for f in free if f not in (fixed or {})])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         base, spec, scales, u_starts, combined, notes = setup(
-            initial, free, fixed, parts[0].width, opts.starts, opts.bounds
+            initial, free, fixed, parts[0].width, opts.starts, opts.bounds, opts.design
         )
     if combined:
         # The combination depends on each log's width: redo the start per log below.

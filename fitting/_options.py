@@ -8,9 +8,10 @@ from typing import Any
 
 import terrajax as tj
 
+from ._design import DESIGNS, default_plan
 from ._logio import DOMAIN_MODES
 
-__all__ = ["FitOptions", "resolve_options"]
+__all__ = ["FitOptions", "resolve_options", "with_plan"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -22,20 +23,31 @@ class FitOptions:
     max_iter=40)``); keywords override the fields of ``options``.
 
     Attributes:
-        starts: Number of starts (the initial soil plus spread copies of it,
-            half a unit apart in transformed space), explicit start soils
-            (`terrajax.Soil`, preset names or TOML paths), or ``None`` (the
-            default): `fitting.default_starts` of the free set, 4, or 16 when a
-            skid field is free (its cost surface is rugged, docs/fitting.md).
+        starts: Number of starts (the initial soil and points of `design`
+            around it), explicit start soils (`terrajax.Soil`, preset names or
+            TOML paths), or ``None`` (the default): `fitting.default_starts` of
+            the free set, 4, or 128 when a skid field is free (its cost surface
+            is rugged, docs/fitting.md).
+        design: Layout of a number of starts in transformed space: ``"sign"``
+            (sign patterns, half a unit from the initial soil) or ``"halton"``
+            (a Halton sequence filling a box one unit either way); ``None``
+            (the default): ``"halton"`` when a skid field is free, else
+            ``"sign"``. A free field that is 0 in the initial soil and has a
+            typical "on" value (n1_skid 0.5, front_bulldozing 1,
+            skid_transition 0.5) is centred there instead.
         screen: Screening optimiser per start: ``"lm"`` (Levenberg-Marquardt,
             starts screened one after another in the same compiled loop) or
             ``"lbfgs"`` (optax L-BFGS, vmapped over starts).
-        screen_iter: Screening iterations per start (0: only the first start).
+        screen_iter: Screening iterations per start (0: only the first
+            start); ``None`` (the default): 6, or 12 when a skid field is free.
         polish: How many of the best screened starts are run to completion
-            (at most `max_iter` iterations each; ``None``, the default: all of
-            them); the lowest final cost wins. The best start after screening
-            is often not the best at the end: on the CMU braking rows the
-            winner was screened third of four (docs/fitting.md).
+            (at most `max_iter` iterations each); ``None`` (the default): all
+            of them, or, when `starts` is left at its default with a skid field
+            free, the best 16 of 128. A polished start whose rows all carry
+            their load beats one with failing rows; among equals the lowest
+            final cost wins. The best start after screening is often not the
+            best at the end: on the CMU braking rows the winner was screened
+            third of four (docs/fitting.md).
         max_iter: Iteration limit of each polishing Levenberg-Marquardt run
             (a run that converges stops earlier; the CMU fits with the skid
             fields need 130-240).
@@ -68,8 +80,9 @@ class FitOptions:
     """
 
     starts: int | Sequence[Any] | None = None
+    design: str | None = None
     screen: str = "lm"
-    screen_iter: int = 6
+    screen_iter: int | None = None
     polish: int | None = None
     max_iter: int = 400
     ftol: float = 1e-12
@@ -87,6 +100,8 @@ class FitOptions:
     def __post_init__(self):
         if self.screen not in ("lm", "lbfgs"):
             raise ValueError(f"screen must be 'lm' or 'lbfgs', got {self.screen!r}")
+        if self.design is not None and self.design not in DESIGNS:
+            raise ValueError(f"design must be one of {DESIGNS} or None, got {self.design!r}")
         if self.out_of_domain not in DOMAIN_MODES:
             raise ValueError(
                 f"out_of_domain must be one of {DOMAIN_MODES}, got {self.out_of_domain!r}"
@@ -94,7 +109,7 @@ class FitOptions:
         if self.polish is not None and int(self.polish) < 1:
             raise ValueError(f"polish must be >= 1, got {self.polish}")
         for name in ("screen_iter", "max_iter"):
-            if int(getattr(self, name)) < 0:
+            if getattr(self, name) is not None and int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if int(self.chunk_size) < 1:
             raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
@@ -129,3 +144,19 @@ def resolve_options(
     if not isinstance(opts, FitOptions):
         raise TypeError(f"options must be a fitting.FitOptions, got {type(opts).__name__}")
     return opts.replace(**overrides) if overrides else opts
+
+
+def with_plan(opts: FitOptions, free) -> FitOptions:
+    """`opts` with the start fields it leaves open (``None``) taken from the
+    `fitting._design.default_plan` of the free fields `free`; `polish` only
+    when `starts` is open too (a user's start count is polished whole)."""
+    plan = default_plan(free)
+    changes = {}
+    if opts.starts is None:
+        changes["starts"] = plan.starts
+        changes["polish"] = plan.polish if opts.polish is None else opts.polish
+    if opts.design is None:
+        changes["design"] = plan.design
+    if opts.screen_iter is None:
+        changes["screen_iter"] = plan.screen_iter
+    return opts.replace(**changes) if changes else opts

@@ -15,7 +15,8 @@ import numpy as np
 import terrajax as tj
 
 from ._result import IdentifiabilityWarning
-from ._transforms import BOUNDS, SOIL_FIELDS, Spec, default_starts, inverse, kind_of
+from ._design import start_design
+from ._transforms import BOUNDS, SOIL_FIELDS, SWITCH_ON_START, Spec, inverse, kind_of
 
 __all__ = ["resolve_soil", "setup"]
 
@@ -31,7 +32,7 @@ def resolve_soil(soil) -> tj.Soil:
     return tj.load_soil(soil)
 
 
-def setup(initial, free, fixed, widths, starts, bounds=None):
+def setup(initial, free, fixed, widths, starts, bounds=None, design="sign"):
     """Base soil, spec, scales, start vectors and identifiability notes.
 
     Args:
@@ -39,10 +40,12 @@ def setup(initial, free, fixed, widths, starts, bounds=None):
         free: Soil fields to fit.
         fixed: Field -> value (SI) held fixed.
         widths: Wheel width (m) of every row.
-        starts: Number of starts, start soils, or None (`default_starts` of the
-            free set).
+        starts: Number of starts (laid out by `design`) or start soils.
         bounds: Field -> (lo, hi), SI: the fields fitted inside a box
             (default `fitting._transforms.BOUNDS`).
+        design: ``"sign"`` or ``"halton"`` (`fitting._design`): the layout of
+            a number of starts around the initial soil, where a free field
+            that is 0 there and in `SWITCH_ON_START` starts at that value.
 
     Returns:
         (base soil, Spec, per-parameter scales, (k, p) starts, whether kc was
@@ -103,22 +106,15 @@ def setup(initial, free, fixed, widths, starts, bounds=None):
             ]
         )
 
-    u0 = to_u(base_vals)
-    if starts is None:
-        starts = default_starts(free)
+    centre = dict(base_vals)
+    for f in free:
+        if f in SWITCH_ON_START and centre[f] == 0.0:
+            centre[f] = SWITCH_ON_START[f]
+    u0 = to_u(centre)
     if isinstance(starts, int):
         if starts < 1:
             raise ValueError(f"starts must be >= 1, got {starts}")
-        # Deterministic spread: sign patterns of a Sylvester-Hadamard matrix,
-        # half a unit in transformed space (a factor ~1.65 on log fields).
-        size = 1 << max(1, (len(free) - 1).bit_length())
-        had = np.array([[1.0]])
-        while had.shape[0] < size:
-            had = np.block([[had, had], [had, -had]])
-        rows_u = [u0] + [
-            u0 + 0.5 * had[(k % (size - 1)) + 1, : len(free)] * (1 if k < size else -1)
-            for k in range(starts - 1)
-        ]
+        rows_u = list(start_design(u0, starts, design))
     else:
         rows_u = []
         for s in starts:

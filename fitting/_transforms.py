@@ -31,9 +31,7 @@ __all__ = [
     "BRAKING_SLIP",
     "BRAKING_FREE",
     "BOUNDS",
-    "DEFAULT_STARTS",
-    "BRAKING_STARTS",
-    "default_starts",
+    "SWITCH_ON_START",
 ]
 
 SOIL_FIELDS: tuple[str, ...] = tuple(tj.Soil.units())
@@ -51,24 +49,6 @@ BRAKING_SLIP = -0.01
 BRAKING_FREE: tuple[str, ...] = ("n1_skid", "front_bulldozing")
 
 
-#: Starts of a fit when `FitOptions.starts` is None: the initial soil and three
-#: spread copies of it.
-DEFAULT_STARTS = 4
-#: The same with a skid field free: the initial soil and one copy per row of the
-#: 16-row sign design of a 9-10 parameter free set. The skid-sinkage x heap-height
-#: cost surface is rugged: on the CMU smooth log (all slips, rows equal) 2 of these
-#: 16 starts reached the 18.7 minimum (7.6 % RMS) up to session 10 and none since
-#: session 11's quadrature (best 28.0, 12.7 %; docs/fitting.md, "Extensions on real
-#: data"), against 4 starts ending at 22.6-97.8 before.
-BRAKING_STARTS = 16
-
-
-def default_starts(free) -> int:
-    """Number of starts of a fit of the fields `free` when none are given:
-    `BRAKING_STARTS` when a skid field (`BRAKING_FREE`) is free, else `DEFAULT_STARTS`."""
-    return BRAKING_STARTS if set(BRAKING_FREE) & set(free) else DEFAULT_STARTS
-
-
 def default_free(slips, grouser_heights) -> tuple[str, ...]:
     """`DEFAULT_FREE`, plus the skid fields `BRAKING_FREE` when braking rows are
     present (slip < `BRAKING_SLIP`) and the grouser ratio lam_s for grousered wheels."""
@@ -79,6 +59,17 @@ def default_free(slips, grouser_heights) -> tuple[str, ...]:
         extra += ("lam_s",)
     return DEFAULT_FREE + extra
 
+
+#: Start value of a field freed from its "off" value 0 (the paper model), where its
+#: transform would start it on its floor (`LOG_FLOOR`, `BOX_FLOOR`; for the unit map
+#: a slope of 1e-9: the field could not move): a value inside the range the data that
+#: need it give (the CMU braking fits: n1_skid 0.4-0.9, front_bulldozing 2-5, on its
+#: bound; docs/fitting.md). front_bulldozing 1 is Bekker's bulldozing depth, the sinkage.
+SWITCH_ON_START: dict[str, float] = {
+    "n1_skid": 0.5,
+    "front_bulldozing": 1.0,
+    "skid_transition": 0.5,
+}
 
 #: Default physical boxes (lower, upper), SI, of fields fitted by a logistic map onto
 #: the box (`FitOptions.bounds` replaces them). front_bulldozing: the soil heaped

@@ -28,10 +28,16 @@ def test_default_free_adds_skid_and_grouser_fields():
         "front_bulldozing",
     )
     assert fitting.default_free([0.5], [0.005]) == fitting.DEFAULT_FREE + ("lam_s",)
-    # a skid field free: 16 starts (docs/fitting.md, "Extensions on real data")
+    # a skid field free: 128 Halton starts, the best 16 polished (docs/fitting.md,
+    # "Extensions on real data")
     assert fitting.default_starts(fitting.DEFAULT_FREE + ("lam_s",)) == 4
-    assert fitting.default_starts(fitting.default_free([-0.5, 0.5], [0.0])) == 16
-    assert fitting.default_starts(("c", "front_bulldozing")) == 16
+    assert fitting.default_starts(fitting.default_free([-0.5, 0.5], [0.0])) == 128
+    assert fitting.default_plan(("c", "front_bulldozing")) == fitting.StartPlan(
+        starts=128, design="halton", screen_iter=12, polish=16
+    )
+    assert fitting.default_plan(("c", "phi")) == fitting.StartPlan(
+        starts=4, design="sign", screen_iter=6, polish=None
+    )
 
 
 def test_every_transform_kind_round_trips():

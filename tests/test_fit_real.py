@@ -74,12 +74,12 @@ def test_the_fit_keeps_the_best_final_cost_not_the_best_screened_start():
     # the screened soil. Starts 2 and 3 screen to a shear modulus below the 1e-4 m
     # start floor of log fields, so a fit restarted from their soil is not the same
     # run; starts 0 and 1 stay above every floor.
-    opts = fitting.FitOptions()
+    screen_iter = fitting.default_plan(fitting.DEFAULT_FREE).screen_iter
     for i, soil in enumerate(starts[:2]):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", fitting.IdentifiabilityWarning)
             screened = fitting.fit_soil(
-                sel, initial=soil, fixed=fixed, starts=1, max_iter=opts.screen_iter
+                sel, initial=soil, fixed=fixed, starts=1, max_iter=screen_iter
             )
             final = fitting.fit_soil(sel, initial=screened.soil, fixed=fixed, starts=1)
         assert screened.cost == pytest.approx(best.start_costs[i], rel=1e-9), i
@@ -91,7 +91,7 @@ def test_cmu_grouser_default_fit_is_finite():
     with pytest.warns(fitting.DomainWarning, match="27 of 189 rows left out"):
         log = fitting.load_log(fitting.builtin_log("cmu_k10mini/grouser"))
     # The default free set (skid fields and lam_s: this log brakes and has
-    # grousers), from 4 starts rather than its default 16 (test time; the 16-start
+    # grousers), from 4 starts rather than its default 128 (test time; the
     # default is exercised by the slow real-data figures).
     with pytest.warns(fitting.IdentifiabilityWarning):
         res = fitting.fit_soil(log, starts=4)

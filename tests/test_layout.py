@@ -31,6 +31,11 @@ WHITE_BOX = {
     ("tests/test_fit_chunks.py", "fitting._transforms"): "the transformed parameter space",
     ("tests/test_fit_extensions.py", "fitting._transforms"): "transform kinds and boxes "
     "of the extension fields",
+    ("tests/test_fit_design.py", "fitting._design"): "the start layouts in transformed space",
+    ("tests/test_fit_design.py", "fitting._start"): "the start centre of switched-on fields",
+    ("tests/test_fit_design.py", "fitting._transforms"): "maps a start back to a soil",
+    ("tests/test_fit_design.py", "fitting._core"): "the winner rule of the multi-start loop "
+    "on a two-minimum objective",
     ("tests/test_fit.py", "fitting._synth"): "shrinks the piece size to test pieces",
     ("tests/test_fastmath.py", "terrajax._fastmath"): "each per-node function against "
     "libm on its stated range (internal: the kernel's building blocks)",
