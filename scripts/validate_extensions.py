@@ -138,6 +138,31 @@ def run_case(label: str, log: fitting.WheelLog, free=None, initial=None, **optio
     return row
 
 
+def run_joint(label: str, logs, free) -> dict:
+    """One soil fitted to several logs jointly (rows equal); RMS per log."""
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fitting.IdentifiabilityWarning)
+        res = fitting.fit_soil(logs, free=free, fixed=FIXED, rel_floor=EQUAL_ROWS)
+    per_log = [_breakdown(_errors(res.soil, lg), lg) for lg in logs]
+    row = dict(
+        case=label,
+        free=list(res.names),
+        converged=bool(res.converged),
+        seconds=round(time.perf_counter() - t0, 1),
+        soil={k: float(v) for k, v in res.soil.as_dict().items()},
+        rms_per_log=per_log,
+    )
+    print(
+        f"{label}: RMS {per_log[0]['all']:.1f} % (first log), {per_log[1]['all']:.1f} % "
+        f"(second); {'converged' if row['converged'] else 'NOT converged'}, "
+        f"{row['seconds']} s\n   ->",
+        ", ".join(f"{k}={row['soil'][k]:.4g}" for k in res.names if k in row["soil"]),
+        flush=True,
+    )
+    return row
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", help="write every case (fitted soil, RMS breakdown) here")
@@ -221,6 +246,29 @@ def main(argv=None) -> int:
                 rel_floor=EQUAL_ROWS,
             )
         )
+        # The same extensions without grousers: the grouser model's own share.
+        rows.append(
+            run_case(
+                "grouser wheel, driving, fitted as smooth + front bulldozing + n1, rows equal",
+                _log("grouser", -0.01, smooth=True),
+                free=fitting.DEFAULT_FREE + ("n1", "front_bulldozing"),
+                rel_floor=EQUAL_ROWS,
+            )
+        )
+        # 1b. One soil under both wheels (the same sand bin): only there does the
+        # soil not absorb what the grousers do.
+        for grousers in (False, True):
+            rows.append(
+                run_joint(
+                    "grouser and smooth wheels, driving, one soil, "
+                    + ("grouser model" if grousers else "grouser wheel as smooth")
+                    + " + front bulldozing + n1, rows equal",
+                    [_log("grouser", -0.01, smooth=not grousers), _log("smooth", -0.01)],
+                    free=fitting.DEFAULT_FREE
+                    + (("lam_s",) if grousers else ())
+                    + ("n1", "front_bulldozing"),
+                )
+            )
     if args.part in ("all", "smooth"):
         # 2. Smooth wheel, all slips -1..0.9, beta <= 30 deg, fitted to all rows.
         smooth = _log("smooth", -1.0)

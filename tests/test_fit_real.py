@@ -115,20 +115,18 @@ def test_cmu_grouser_default_fit_is_finite():
         fitting.fit_soil(raw, out_of_domain="error")
 
 
-@pytest.mark.slow  # 16 real-data fits, ~2 min on 2 cores
+@pytest.mark.slow  # 7 real-data fits, ~1-2 min on 2 cores
 def test_real_data_extension_figures():
     """The CMU figures of docs/fitting.md ("Extensions on real data"), by the
     script that computes them; each extended model nests the paper model (its
     default), so its optimum from the paper's start is never worse. The smooth
-    wheel with braking: the skid-sinkage + front-bulldozing model fits all rows
-    to the issue's 8 % (7.6 %, front_bulldozing inside its box) from the best
-    start of the scan around `BRAKING_START`. Which basin a single fit reaches
-    on this rugged surface depends on changes of 1e-13 to 1e-8 in the forces:
-    the default fit (rows weighted equally, 16 starts) ended at 7.6 % up to
-    session 10, and since session 11's quadrature at 12.7 % with XLA's default
-    options and 14.7 % with this suite's (tests/conftest.py), forces within
-    5e-9 of the load. So its value is not pinned: it must converge, carry every
-    row, keep front_bulldozing in its box and beat the paper model."""
+    wheel with braking: the default fit (skid-sinkage + front bulldozing, rows
+    weighted equally, 128 Halton starts, the best 16 polished) reaches the
+    issue's 8 % (7.6 %, front_bulldozing inside its box); 16 sign starts ended
+    at 7.6 % or 12.7 % (14.7 % with this suite's XLA options) depending on
+    changes of 1e-13 to 1e-8 in the forces. The grouser wheel: its model's share
+    on one log is small (the soil absorbs it); with one soil under both wheels
+    the grouser model fits the grouser rows better by more than a point."""
     import importlib.util
     from pathlib import Path
 
@@ -138,38 +136,35 @@ def test_real_data_extension_figures():
     spec.loader.exec_module(val)
     as_smooth = val.run_case("as smooth", val._log("grouser", -0.01, smooth=True))["rms"]
     grouser_log = val._log("grouser", -0.01)
+    extensions = ("n1", "front_bulldozing")
     grouser = val.run_case(
         "grouser + bulldozing",
         grouser_log,
-        free=fitting.default_free(grouser_log.slip, [0.005]) + ("n1", "front_bulldozing"),
+        free=fitting.default_free(grouser_log.slip, [0.005]) + extensions,
         rel_floor=val.EQUAL_ROWS,
     )["rms"]
+    joint = [
+        val.run_joint(
+            f"joint {grousers}",
+            [val._log("grouser", -0.01, smooth=not grousers), val._log("smooth", -0.01)],
+            free=fitting.DEFAULT_FREE + (("lam_s",) if grousers else ()) + extensions,
+        )["rms_per_log"][0]["all"]
+        for grousers in (False, True)
+    ]
     smooth = val._log("smooth", -1.0)
     paper = val.run_case("paper", smooth, free=fitting.DEFAULT_FREE)["rms"]
     skid = val.run_case("skid", smooth, rel_floor=val.EQUAL_ROWS)
     assert as_smooth["all"] == pytest.approx(5.8, abs=0.1)
     assert grouser["all"] <= as_smooth["all"]
     assert grouser["all"] == pytest.approx(GROUSER_RMS, abs=0.15)
+    assert joint[1] <= joint[0] - 1.0
+    assert joint[1] == pytest.approx(JOINT_GROUSER_RMS, abs=0.3)
     assert paper["all"] == pytest.approx(64.4, abs=0.2)
     assert skid["rms"]["failed"] == 0 and skid["converged"]
-    assert skid["rms"]["all"] <= 0.25 * paper["all"]
+    assert skid["rms"]["all"] <= 8.0
+    assert skid["rms"]["all"] == pytest.approx(SKID_RMS, abs=0.3)
     assert 0.0 < skid["soil"]["front_bulldozing"] <= 5.0
-    scan = [
-        val.run_case(
-            f"scan {a}, {b}",
-            smooth,
-            initial=val.BRAKING_START.replace(n1_skid=a, front_bulldozing=b),
-            rel_floor=val.EQUAL_ROWS,
-            starts=4,
-        )
-        for a, b in val.START_SCAN
-    ]
-    best = min(scan, key=lambda row: row["rms"]["all"])
-    assert best["rms"]["failed"] == 0 and best["converged"]
-    assert best["rms"]["all"] <= 8.0
-    assert best["rms"]["all"] == pytest.approx(SKID_SCAN_BEST_RMS, abs=0.3)
-    assert 0.0 < best["soil"]["front_bulldozing"] <= 5.0
 
 
 #: docs/fitting.md, "Extensions on real data" (scripts/validate_extensions.py).
-GROUSER_RMS, SKID_SCAN_BEST_RMS = 4.1, 7.6
+GROUSER_RMS, JOINT_GROUSER_RMS, SKID_RMS = 4.1, 5.4, 7.6
