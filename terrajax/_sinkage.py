@@ -43,6 +43,7 @@ from __future__ import annotations
 
 
 import jax
+from jax.ad_checkpoint import checkpoint_name
 import jax.numpy as jnp
 import numpy as np
 
@@ -244,10 +245,32 @@ def _blocked(fn, arrays, statics, chunk):
 
 
 def _wheel_forces_block(args, nodes):
+    # Reverse mode keeps only the inputs and the solved sinkage of each state
+    # and recomputes the force integrals' linearisation in the backward pass:
+    # storing it, (states x nodes) residuals of every block of a sweep, made the
+    # backward pass memory-bound. The gradient of a sweep: 3.3x -> 1.8x its
+    # forward pass (`benchmarks/bench_grad.py`, session 13); forward mode (fits'
+    # jacfwd) and plain calls are unchanged (a checkpoint only acts when
+    # linearised). prevent_cse=False: the blocks run inside loops (lax.map, the
+    # sweep's fori_loop), which keep XLA from merging the recomputation away;
+    # with the barrier the default adds, a 20-log fit batch took 0.92 s against 0.86.
+    return jax.checkpoint(
+        _wheel_forces_state,
+        static_argnums=1,
+        prevent_cse=False,
+        policy=jax.checkpoint_policies.save_only_these_names(_SINKAGE_NAME),
+    )(args, nodes)
+
+
+_SINKAGE_NAME = "terrajax_sinkage"
+
+
+def _wheel_forces_state(args, nodes):
     soil, wheel, load, slip, slip_angle, gravity = args
     valid = state_is_valid(soil, wheel, slip, slip_angle, gravity) & (load > 0) & jnp.isfinite(load)
     safe_load = jnp.where(valid, load, 1.0)
     h, status, steps = solve_sinkage(soil, wheel, safe_load, slip, slip_angle, gravity, nodes=nodes)
+    h = checkpoint_name(h, _SINKAGE_NAME)
     out, h = forces_at_root(nodes, soil, wheel, safe_load, slip, slip_angle, gravity, h)
     # The contract of `successful`, checked on the residual at the returned h.
     rtol = residual_tolerance(jnp.result_type(h), nodes)
