@@ -2,7 +2,8 @@
 
 Run by `bench_contact` under `taskset -c 0` (one core) and unpinned (all
 cores), so that the two rates come from the same code in like processes.
-Prints one JSON line: {"states_per_s": ..., "median_s": ..., "n": ...}.
+Prints one JSON line: {"states_per_s": ..., "median_s": ..., "public_states_per_s":
+..., "public_median_s": ..., "n": ...} (one compiled call; `tj.wheel_forces`).
 """
 
 from __future__ import annotations
@@ -26,8 +27,26 @@ def main(n: int, repeats: int) -> None:
     args = tuple(jnp.asarray(st[k]) for k in ("load", "slip", "slip_angle"))
     kernel = tj.jit(tj.kernels.wheel_forces).lower(soil, wheel, *args, 9.80665).compile()
     block(kernel(soil, wheel, *args, 9.80665))
-    t = interleaved({"k": lambda: block(kernel(soil, wheel, *args, 9.80665))}, repeats)["k"]
-    print(json.dumps({"states_per_s": n / t["median"], "median_s": t["median"], "n": n}))
+    host = tuple(st[k] for k in ("load", "slip", "slip_angle"))
+    block(tj.wheel_forces(soil, wheel, *host, throw=False))  # compile
+    t = interleaved(
+        {
+            "k": lambda: block(kernel(soil, wheel, *args, 9.80665)),
+            "public": lambda: block(tj.wheel_forces(soil, wheel, *host, throw=False)),
+        },
+        repeats,
+    )
+    print(
+        json.dumps(
+            {
+                "states_per_s": n / t["k"]["median"],
+                "median_s": t["k"]["median"],
+                "public_states_per_s": n / t["public"]["median"],
+                "public_median_s": t["public"]["median"],
+                "n": n,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

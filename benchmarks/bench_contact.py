@@ -16,8 +16,9 @@ Candidates, timed interleaved in one process on the same random states:
 
 Accuracy: the SciPy results on the subset are the reference; each candidate
 reports max over F_x, F_y, F_z, T/r of |value - reference| / load there.
-Core scaling: the float64 kernel is also timed in two subprocesses, pinned
-to one core (`taskset -c 0`) and unpinned.
+Core scaling: the float64 kernel (one compiled call) and the public
+`tj.wheel_forces` (a large batch in one part per usable core) are also timed
+in two subprocesses, pinned to one core (`taskset -c 0`) and unpinned.
 
 Run alone: ``PYTHONPATH=. python3 -m benchmarks run --only contact``.
 """
@@ -80,6 +81,9 @@ def _core_scaling(n: int, repeats: int) -> dict:
     rates = [out.get(k, {}).get("states_per_s") for k in ("one_core", "all_cores")]
     if all(rates):
         out["speedup"] = rates[1] / rates[0]
+    public = [out.get(k, {}).get("public_states_per_s") for k in ("one_core", "all_cores")]
+    if all(public):
+        out["public_speedup"] = public[1] / public[0]
     out["cores"] = os.cpu_count()
     return out
 
@@ -162,6 +166,13 @@ def run(
             return lambda: block(c(soil, wheel, *a, 9.80665))
 
         cands = {name: jax_call(name) for name in levels}
+        # The public entry point on host arrays: validation, shape buckets and, for
+        # a large batch, one part per usable core (`tj.set_batch_threads`).
+        st_host = tuple(np.asarray(st[k]) for k in ("load", "slip", "slip_angle"))
+        block(tj.wheel_forces(soil, wheel, *st_host, throw=False))  # compile
+        cands["terrajax_f64_public"] = lambda: block(
+            tj.wheel_forces(soil, wheel, *st_host, throw=False)
+        )
         cands.update(
             {
                 "numpy_f64_default": lambda: numpy_wheel_forces(
@@ -186,6 +197,7 @@ def run(
         timing = interleaved(cands, repeats, budget_s=budget_s)
 
         outs = {name: compiled[name][0](soil, wheel, *args[name], 9.80665) for name in levels}
+        outs["terrajax_f64_public"] = tj.wheel_forces(soil, wheel, *st_host, throw=False)
         steps = {k: float(np.mean(np.asarray(o.num_steps))) for k, o in outs.items()}
         ok = {k: int(np.sum(np.asarray(o.status) == 0)) for k, o in outs.items()}
         outs = {
@@ -202,6 +214,7 @@ def run(
 
     sizes = dict(
         {k: n for k in levels},
+        terrajax_f64_public=n,
         numpy_f64_default=n_np,
         numpy_f64_reference=n_np,
         scipy_pointwise_f64=n_sp,
@@ -238,7 +251,7 @@ def run(
             entry["dtype"], entry["nodes"] = levels[name]
         res["candidates"][name] = entry
     c = res["candidates"]
-    for name in levels:
+    for name in (*levels, "terrajax_f64_public"):
         # Against the NumPy baseline of the same level (float32 at the default).
         base = "numpy_f64_reference" if name.endswith("reference") else "numpy_f64_default"
         c[name]["x_numpy"] = c[name]["states_per_s"] / c[base]["states_per_s"]
@@ -280,8 +293,15 @@ def run(
     )
     if "speedup" in scaling:
         print(
-            f"  core scaling (float64, {n} states): one core "
+            f"  core scaling (float64, {n} states): one compiled call, one core "
             f"{scaling['one_core']['states_per_s']:.4g} states/s, all {scaling['cores']} "
             f"{scaling['all_cores']['states_per_s']:.4g} states/s: {scaling['speedup']:.2f}x"
+        )
+    if "public_speedup" in scaling:
+        print(
+            f"  core scaling (float64, {n} states): tj.wheel_forces, one core "
+            f"{scaling['one_core']['public_states_per_s']:.4g} states/s, all "
+            f"{scaling['cores']} {scaling['all_cores']['public_states_per_s']:.4g} states/s: "
+            f"{scaling['public_speedup']:.2f}x"
         )
     return res

@@ -130,10 +130,15 @@ def _parts(bucket: int, block: int) -> int:
 def _run_in_parts(fn, padded, statics, bucket, parts):
     """fn on `parts` equal slices of the flat padded batch, one thread each, joined."""
     n = bucket // parts
+    # JAX's configuration contexts are per thread: the parts run under the
+    # caller's (without this, a caller's `jax.enable_x64(True)` block ran its
+    # parts in float32).
+    x64, device = jax.config.jax_enable_x64, jax.config.jax_default_device
 
     def part(i):
         args = jax.tree_util.tree_map(lambda x: x[i * n : (i + 1) * n] if np.ndim(x) else x, padded)
-        return jax.block_until_ready(fn(*args, *statics))
+        with jax.enable_x64(x64), jax.default_device(device):
+            return jax.block_until_ready(fn(*args, *statics))
 
     outs = list(_pool(parts).map(part, range(parts)))
     return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *outs)

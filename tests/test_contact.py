@@ -183,6 +183,15 @@ def test_large_batches_run_in_parts_with_the_same_results(throughput_tier):
         assert np.flatnonzero(np.asarray(one.status)).tolist() == [n - 5]
         with pytest.raises(RuntimeError, match=rf"at index \({n - 5},\); 1 of {n} states"):
             tj.wheel_forces(soil, PAPER_WHEEL, load, slip, beta)
+        # The parts run under the caller's JAX configuration (contexts are per
+        # thread): float32 inside an enable_x64(False) block, as one call there.
+        with jax.enable_x64(False):
+            tj.set_batch_threads(2)
+            parts = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, beta, throw=False)
+            tj.set_batch_threads(1)
+            single = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, beta, throw=False)
+        assert parts.drawbar_pull.dtype == single.drawbar_pull.dtype == np.float32
+        np.testing.assert_allclose(parts.drawbar_pull, single.drawbar_pull, rtol=1e-6)
     finally:
         tj.set_batch_threads(previous)
     with pytest.raises(ValueError, match="batch threads must be >= 1 or None, got 0"):
