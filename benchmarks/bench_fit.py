@@ -23,11 +23,12 @@ minus a warm call of the same shape):
   100,000-row log within 1.5 GB peak RSS.
 
 * ``polish``: the real CMU smooth-wheel log with braking (81 rows, 9 free
-  parameters, n fixed, rows weighted equally), the default fit (every
-  screened start polished to completion, up to 400 iterations each,
-  front_bulldozing boxed) against the previous scheme (only the best
-  screened start polished, 100 iterations, unboxed), alternately in one
-  process after one warm-up call each; time, iterations and RMS error.
+  parameters, n fixed, rows weighted equally), the default fit (128 Halton
+  starts screened, the best 16 polished to completion, up to 400 iterations
+  each, front_bulldozing boxed) against the scheme of session 4 (16 sign
+  starts, only the best screened one polished, 100 iterations, unboxed),
+  alternately in one process after one warm-up call each; time, iterations
+  and RMS error.
 
 Run: ``PYTHONPATH=. python3 benchmarks/bench_fit.py [--quick]
 [--part speed|jacobian|memory|polish]``.
@@ -272,8 +273,10 @@ def polish(quick: bool = False) -> dict:
         log = fitting.load_log(fitting.builtin_log("cmu_k10mini/smooth"))
     log = fitting.select(log, slip_min=-1.0, max_slip_angle=math.radians(30))
     cases = {
-        "previous (polish=1, max_iter=100, unboxed)": dict(polish=1, max_iter=100, bounds={}),
-        "default (polish all, max_iter=400, boxed)": {},
+        "previous (16 sign starts, polish=1, max_iter=100, unboxed)": dict(
+            starts=16, design="sign", screen_iter=6, polish=1, max_iter=100, bounds={}
+        ),
+        "default (128 Halton starts, the best 16 polished, max_iter=400, boxed)": {},
     }
     results, calls = {}, {}
     for name, kw in cases.items():

@@ -135,6 +135,6 @@ def start_design(u0: np.ndarray, n: int, design: str) -> np.ndarray:
     while had.shape[0] < size:
         had = np.block([[had, had], [had, -had]])
     rows = [u0] + [
-        u0 + 0.5 * had[(k % (size - 1)) + 1, :p] * (1 if k < size else -1) for k in range(n - 1)
+        u0 + 0.5 * had[(k % (size - 1)) + 1, :p] * (1 if k < size - 1 else -1) for k in range(n - 1)
     ]
     return np.stack(rows)

@@ -87,8 +87,9 @@ class FitResult(NamedTuple):
         start_costs: Cost reached by each start after screening (NaN without
             screening: one start, or ``screen_iter=0``).
         final_costs: Final cost of each start run to completion (the best
-            ``polish`` after screening; NaN for the others). `cost` is their
-            minimum.
+            ``polish`` after screening; NaN for the others). `cost` is the
+            lowest among those whose rows all carry their load (every sinkage
+            solve succeeds), or among all when none does.
         n_rows: Rows used.
         failed_rows: Rows whose sinkage solve failed at the optimum.
         data: Per-row arrays (slip, slip_angle, load, radius, width,

@@ -299,6 +299,8 @@ def main(argv=None) -> int:
                 smooth,
                 rel_floor=EQUAL_ROWS,
                 starts=4,
+                design="sign",
+                screen_iter=6,
             )
         )
         rows.append(
@@ -308,6 +310,8 @@ def main(argv=None) -> int:
                 smooth,
                 rel_floor=EQUAL_ROWS,
                 starts=4,
+                design="sign",
+                screen_iter=6,
                 polish=1,
                 max_iter=100,
                 bounds={},
@@ -340,6 +344,8 @@ def main(argv=None) -> int:
                 initial=start,
                 rel_floor=EQUAL_ROWS,
                 starts=args.scan_starts,
+                design="sign",
+                screen_iter=6,
             )
             scan.append(case["rms"]["all"])
         rows.append(dict(case="start scan (rows equal)", starts=START_SCAN, rms_all=scan))

@@ -11,43 +11,28 @@ dropped before anyone sees them, so a padding state never changes a status
 or raises. Traced inputs (under the caller's `jit`, `grad` or `vmap`) are
 passed through unchanged: the caller's compilation fixes the shape anyway.
 
-Large concrete batches run in equal parts, one per core this process may
-use, each part a call of the same compiled kernel from its own thread. XLA
-parallelises each fusion of one call over the cores, but the kernel is a
-sequence of small fusions inside loops (blocks, Newton steps), and one call
-scaled 1.41x from one core to two; two calls at once make each core run a
-whole part (measured in session 13 on the 2-core CPU, 131 072 states: 4.3e5
--> 5.9e5 states/s).
+Large concrete batches run in equal parts, one per thread
+(`terrajax._threads`): one call scaled 1.41x from one core to two, parts on
+two threads 1.92x.
 """
 
 from __future__ import annotations
 
 import math
-import os
-from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._jit import is_top_level
 from ._params import is_concrete
+from ._threads import PARALLEL_MIN_PART_BLOCKS, batch_threads, in_threads
 
-__all__ = [
-    "set_batch_threads",
-    "SMALL_BUCKETS",
-    "PARALLEL_MIN_PART_BLOCKS",
-    "bucket_size",
-    "run_bucketed",
-    "usable_cores",
-]
+__all__ = ["SMALL_BUCKETS", "bucket_size", "run_bucketed"]
 
 #: Padded sizes of batches up to one block of the kernel (the last entry);
 #: evaluating 256 states costs milliseconds, compiling once more seconds.
 SMALL_BUCKETS = (256, 2048)
-#: A batch runs in parts (one per usable core, module docstring) only when each
-#: part holds at least this many blocks: smaller parts would be compiled for
-#: latency (`LATENCY_MAX_ELEMENTS` is one block) and gain little.
-PARALLEL_MIN_PART_BLOCKS = 2
 #: Above one block, the block count is rounded up to a power of two up to
 #: this many blocks (at most twice the work), then to a whole block (at most
 #: 1/8 more): large batches are dominated by evaluation, not compilation.
@@ -76,72 +61,34 @@ def bucket_size(size: int, block: int = SMALL_BUCKETS[-1]) -> int:
     return blocks * block
 
 
-def usable_cores() -> int:
-    """Cores this process may run on (its CPU affinity: `taskset` counts)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
-
-
-_THREADS: list[int | None] = [None]
-
-
-def set_batch_threads(threads: int | None) -> int | None:
-    """How many threads a large concrete batch of `wheel_forces` runs on.
-
-    A batch of at least ``threads * PARALLEL_MIN_PART_BLOCKS`` blocks of
-    `CHUNK_STATES` states runs as that many equal parts, each a call of the
-    same compiled kernel from its own thread (results are the same as one
-    call's, state by state). Traced calls are never split.
-
-    Args:
-        threads: Parts (>= 1; 1: one call, as before session 13), or None (the
-            default: the cores this process may use, `usable_cores`).
-
-    Returns:
-        The previous setting (to restore it).
-
-    Raises:
-        ValueError: `threads` < 1.
-    """
-    if threads is not None and int(threads) < 1:
-        raise ValueError(f"batch threads must be >= 1 or None, got {threads!r}")
-    previous, _THREADS[0] = _THREADS[0], None if threads is None else int(threads)
-    return previous
-
-
-_POOL: dict[int, ThreadPoolExecutor] = {}
-
-
-def _pool(workers: int) -> ThreadPoolExecutor:
-    """A thread pool of `workers` threads, made once per size."""
-    if workers not in _POOL:
-        _POOL[workers] = ThreadPoolExecutor(workers, thread_name_prefix="terrajax-part")
-    return _POOL[workers]
-
-
-def _parts(bucket: int, block: int) -> int:
-    """Parts a padded batch of `bucket` states runs in (module docstring)."""
-    threads = usable_cores() if _THREADS[0] is None else _THREADS[0]
-    return max(1, min(threads, bucket // (PARALLEL_MIN_PART_BLOCKS * block)))
+def _parts(blocks: int) -> int:
+    """Parts a padded batch of `blocks` blocks runs in (`terrajax._threads`): at most
+    one per thread and `PARALLEL_MIN_PART_BLOCKS` blocks each, the count that pads
+    least to equal parts (on 2 threads an odd count gains one block)."""
+    most = min(batch_threads(), blocks // PARALLEL_MIN_PART_BLOCKS)
+    if most < 2:
+        return 1
+    # Least padding to equal parts first, then the most parts.
+    return min(range(most, 1, -1), key=lambda p: (-(-blocks // p) * p - blocks, -p))
 
 
 def _run_in_parts(fn, padded, statics, bucket, parts):
-    """fn on `parts` equal slices of the flat padded batch, one thread each, joined."""
+    """fn on `parts` equal slices of the flat padded batch, `parts` threads at once."""
     n = bucket // parts
-    # JAX's configuration contexts are per thread: the parts run under the
-    # caller's (without this, a caller's `jax.enable_x64(True)` block ran its
-    # parts in float32).
-    x64, device = jax.config.jax_enable_x64, jax.config.jax_default_device
 
     def part(i):
         args = jax.tree_util.tree_map(lambda x: x[i * n : (i + 1) * n] if np.ndim(x) else x, padded)
-        with jax.enable_x64(x64), jax.default_device(device):
-            return jax.block_until_ready(fn(*args, *statics))
+        return fn(*args, *statics)
 
-    outs = list(_pool(parts).map(part, range(parts)))
-    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *outs)
+    return list(in_threads(part, range(parts), parts))
+
+
+def _join(outs, size, shape):
+    """The parts' outputs joined, the padding removed, in `shape` (one copy)."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:size].reshape(shape), *outs)
+
+
+_join_jit = jax.jit(_join, static_argnums=(1, 2))
 
 
 def _flat_padded(x, shape, size, bucket, dtype):
@@ -192,7 +139,7 @@ def run_bucketed(
     shape = tuple(shape)
     size = math.prod(shape)
     bucket = bucket_size(size, block)
-    parts = _parts(bucket, block)
+    parts = _parts(bucket // block) if is_top_level() else 1  # traced by a caller: one call
     if parts > 1:  # equal parts: one compilation
         bucket = -(-bucket // (parts * block)) * parts * block
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(args))
@@ -207,7 +154,9 @@ def run_bucketed(
     padded = tuple(
         jax.tree_util.tree_map(lambda x, f=(i in forced): pad(x, f), a) for i, a in enumerate(args)
     )
-    out = fn(*padded, *statics) if parts == 1 else _run_in_parts(fn, padded, statics, bucket, parts)
+    if parts > 1:
+        return _join_jit(_run_in_parts(fn, padded, statics, bucket, parts), size, shape)
+    out = fn(*padded, *statics)
     if bucket == size and shape == (size,):
         return out
     return _unpad_jit(out, size, shape)

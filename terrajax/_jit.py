@@ -48,6 +48,7 @@ from ._program_cache import ProgramCache
 
 __all__ = [
     "jit",
+    "is_top_level",
     "COMPILER_OPTIONS",
     "LATENCY_OPTIONS",
     "LATENCY_CALLS",
@@ -135,6 +136,12 @@ def _top_level_check():
 
 
 _is_top_level = _top_level_check()
+
+
+def is_top_level() -> bool:
+    """Whether JAX is tracing nothing in this thread (an eager call); False where
+    this JAX cannot tell (then callers take their traced path)."""
+    return _is_top_level is not None and bool(_is_top_level())
 
 
 def _largest_array(args, kwargs) -> int:

@@ -1,13 +1,17 @@
 """Grid sweeps of the single-wheel model: load x slip x slip angle (x slope).
 
-A sweep is one compiled call. The grid is never materialised: each chunk of
-flat indices is unravelled into coordinates inside the kernel, so the memory
-beyond the output is one chunk's working set, whatever the grid size. With
-several devices the flat index range is sharded over them (see `devices`).
+A sweep is one compiled call, or on one device, eagerly, parts of
+`PART_CHUNKS` chunks run from one thread per usable core (`terrajax._threads`)
+and written into the outputs in place. The grid is never materialised: each
+chunk of flat indices is unravelled into coordinates inside the kernel, so
+the memory beyond the output is one chunk's working set per part in flight,
+whatever the grid size. With several devices the flat index range is sharded
+over them (see `devices`).
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -15,13 +19,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._contact import DEFAULT_NODES
-from ._jit import jit
+from ._jit import is_top_level, jit
 from ._validation import check_domain, validate_state
 from ._distributed import local_mesh
 from ._gravity import EARTH
-from ._params import Soil, Wheel
+from ._params import Soil, Wheel, is_concrete
 from ._sinkage import CHUNK_STATES
 from ._sinkage import unchecked_wheel_forces as _wheel_forces
+from ._threads import PARALLEL_MIN_PART_BLOCKS, batch_threads, in_threads
 
 __all__ = ["Sweep", "sweep"]
 
@@ -65,6 +70,23 @@ def _points_mesh(num_devices: int) -> jax.sharding.Mesh:
     return local_mesh(num_devices, "points")
 
 
+def _point_forces(soil, wheel, gravity, axes, nodes):
+    """index -> the outputs at flat grid point `index` (clipped to the last point)."""
+    sizes = tuple(int(a.shape[0]) for a in axes)
+    total = int(np.prod(sizes))
+
+    def point(index):
+        idx = jnp.unravel_index(jnp.minimum(index, total - 1), sizes)
+        vals = [a[i] for a, i in zip(axes, idx)]
+        load, slip, slip_angle = vals[0], vals[1], vals[2]
+        if len(vals) == 4:  # slope: only the normal component loads the wheel
+            load = load * jnp.cos(vals[3])
+        f = _wheel_forces(soil, wheel, load, slip, slip_angle, gravity, nodes)
+        return tuple(getattr(f, k) for k in OUTPUTS)
+
+    return point
+
+
 def _sweep_flat(soil, wheel, gravity, axes, *, chunk, nodes, num_devices):
     """Wheel forces on the outer product of `axes`, unvalidated (`terrajax.kernels.sweep_grid`).
 
@@ -83,15 +105,7 @@ def _sweep_flat(soil, wheel, gravity, axes, *, chunk, nodes, num_devices):
     sizes = tuple(int(a.shape[0]) for a in axes)
     total = int(np.prod(sizes))
     padded = -(-total // (chunk * num_devices)) * chunk * num_devices
-
-    def point(index):
-        idx = jnp.unravel_index(jnp.minimum(index, total - 1), sizes)
-        vals = [a[i] for a, i in zip(axes, idx)]
-        load, slip, slip_angle = vals[0], vals[1], vals[2]
-        if len(vals) == 4:  # slope: only the normal component loads the wheel
-            load = load * jnp.cos(vals[3])
-        f = _wheel_forces(soil, wheel, load, slip, slip_angle, gravity, nodes)
-        return tuple(getattr(f, k) for k in OUTPUTS)
+    point = _point_forces(soil, wheel, gravity, axes, nodes)
 
     if num_devices == 1:
         blocks = _blocks_in_place(jax.vmap(point), total, min(chunk, total))
@@ -112,6 +126,52 @@ def _sweep_flat(soil, wheel, gravity, axes, *, chunk, nodes, num_devices):
     )
     out = run(jnp.arange(padded, dtype=jnp.int32))
     return tuple(o.reshape(-1)[:total].reshape(sizes) for o in out)
+
+
+def _sweep_part(soil, wheel, gravity, axes, start, *, count, chunk, nodes):
+    """Flat grid points start .. start + count - 1 (start traced): (count,) outputs."""
+    point = _point_forces(soil, wheel, gravity, axes, nodes)
+    return _blocks_in_place(jax.vmap(lambda i: point(start + i)), count, min(chunk, count))
+
+
+_sweep_part_jit = jit(_sweep_part, static_argnames=("count", "chunk", "nodes"))
+
+
+@functools.partial(jax.jit, donate_argnums=0)
+def _write_part(outs, part, start):
+    # Donated: the grid's outputs are updated in place, not copied per part.
+    return tuple(jax.lax.dynamic_update_slice(o, p, (start,)) for o, p in zip(outs, part))
+
+
+#: Points per part of a sweep run in parts (whole chunks; a multiple of them):
+#: memory beyond the output is the parts in flight, one per thread.
+PART_CHUNKS = 64
+
+
+def _sweep_in_parts(soil, wheel, gravity, axes, chunk, nodes, threads):
+    """`_sweep_flat` on one device as parts of whole chunks, `threads` at a time.
+
+    Parts are equal (one compilation); the last one ends at the last point,
+    recomputing a few points of the one before (identical values). Each part
+    is written into the grid's outputs in place as it arrives.
+    """
+    sizes = tuple(int(a.shape[0]) for a in axes)
+    total = int(np.prod(sizes))
+    per_thread = -(-total // threads)
+    count = min(PART_CHUNKS, -(-per_thread // chunk)) * chunk
+    starts = list(range(0, total - count, count)) + [total - count]
+    dtype = jnp.result_type(*axes)
+    outs = tuple(jnp.zeros((total,), jnp.int32 if k == "status" else dtype) for k in OUTPUTS)
+    parts = in_threads(
+        lambda start: _sweep_part_jit(
+            soil, wheel, gravity, axes, np.int32(start), count=count, chunk=chunk, nodes=nodes
+        ),
+        starts,
+        threads,
+    )
+    for start, part in zip(starts, parts):
+        outs = _write_part(outs, part, np.int32(start))
+    return tuple(o.reshape(sizes) for o in outs)
 
 
 def _blocks_in_place(fn, total, chunk):
@@ -206,5 +266,17 @@ def sweep(
     axes = tuple(jnp.asarray(v, dtype) for v in coords.values())
     total = int(np.prod([a.shape[0] for a in axes]))
     chunk = int(max(1, min(chunk, -(-total // num_devices))))
-    out = _sweep_jit(soil, wheel, gravity, axes, chunk=chunk, nodes=nodes, num_devices=num_devices)
+    threads = batch_threads()
+    if (
+        num_devices == 1
+        and threads > 1
+        and total >= threads * PARALLEL_MIN_PART_BLOCKS * chunk
+        and is_top_level()
+        and is_concrete((soil, wheel, gravity))
+    ):
+        out = _sweep_in_parts(soil, wheel, gravity, axes, chunk, nodes, threads)
+    else:
+        out = _sweep_jit(
+            soil, wheel, gravity, axes, chunk=chunk, nodes=nodes, num_devices=num_devices
+        )
     return Sweep(tuple(coords), coords, *out)

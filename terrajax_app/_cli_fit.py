@@ -71,7 +71,8 @@ def register(subparsers, parents=()) -> None:
         "--starts",
         type=int,
         default=None,
-        help="number of starting soils (default: 4, or 16 when a skid field is free)",
+        help="number of starting soils (default: 4, or 128 screened and the best 16 "
+        "polished when a skid field is free)",
     )
     p.add_argument(
         "--max-iter",
@@ -176,7 +177,9 @@ def cmd_fit(args) -> int:
                 [lg.meta.grouser_height for lg in logs],
             )
         fitted_names = [f for f in free if f not in fixed]
-        starts = fitting.default_starts(fitted_names) if args.starts is None else args.starts
+        plan = fitting.default_plan(fitted_names)
+        starts = plan.starts if args.starts is None else args.starts
+        polished = plan.polish if args.starts is None and plan.polish else starts
         n_rows = sum(int(lg.n_rows) for lg in logs)
         if n_rows < len(fitted_names):
             raise CliError(
@@ -190,7 +193,10 @@ def cmd_fit(args) -> int:
         # written to the persistent compilation cache, and the fit is most of
         # the compile time. The live indicator shows the elapsed time instead.
         with (
-            steps.step(f"fitting {', '.join(fitted_names)} from {starts} starts") as tick,
+            steps.step(
+                f"fitting {', '.join(fitted_names)} from {starts} starts"
+                + (f" (the best {polished} polished)" if polished < starts else "")
+            ) as tick,
             warnings.catch_warnings(record=True) as caught,
         ):
             warnings.simplefilter("always", fitting.IdentifiabilityWarning)
@@ -199,7 +205,7 @@ def cmd_fit(args) -> int:
                 initial=initial,
                 free=free,
                 fixed=fixed,
-                starts=starts,
+                starts=args.starts,  # None: the library's plan for the free fields
                 max_iter=args.max_iter,
             )
             tick.done(f"{result.message}; chi2/dof = {float(result.reduced_chi2):.4g}")

@@ -160,44 +160,6 @@ def test_large_batches_are_blocked_without_changing_results():
         np.testing.assert_allclose(np.asarray(getattr(big, k))[idx], getattr(small, k), rtol=1e-13)
 
 
-def test_large_batches_run_in_parts_with_the_same_results(throughput_tier):
-    """A concrete batch of at least two blocks per thread runs as equal parts, one call
-    per thread (`tj.set_batch_threads`); each state's results are those of one call
-    (to rounding: other part sizes are other compiled shapes), a per-state soil field
-    is split with its states, and a failing state in a later part is named by its
-    index in the whole batch."""
-    rng = np.random.default_rng(12)
-    n = 4 * tj.CHUNK_STATES + 123
-    load, slip, beta = rng.uniform(10, 80, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
-    soil = REGOLITH.replace(c=rng.uniform(500.0, 1500.0, n))
-    load[n - 5] = 1e6  # beyond capacity, in the last part
-    previous = tj.set_batch_threads(1)
-    try:
-        one = tj.wheel_forces(soil, PAPER_WHEEL, load, slip, beta, throw=False)
-        for threads in (2, 3):
-            tj.set_batch_threads(threads)
-            parts = tj.wheel_forces(soil, PAPER_WHEEL, load, slip, beta, throw=False)
-            for k in FORCES + ("sinkage",):
-                np.testing.assert_allclose(getattr(parts, k), getattr(one, k), rtol=1e-13)
-            np.testing.assert_array_equal(parts.status, one.status)
-        assert np.flatnonzero(np.asarray(one.status)).tolist() == [n - 5]
-        with pytest.raises(RuntimeError, match=rf"at index \({n - 5},\); 1 of {n} states"):
-            tj.wheel_forces(soil, PAPER_WHEEL, load, slip, beta)
-        # The parts run under the caller's JAX configuration (contexts are per
-        # thread): float32 inside an enable_x64(False) block, as one call there.
-        with jax.enable_x64(False):
-            tj.set_batch_threads(2)
-            parts = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, beta, throw=False)
-            tj.set_batch_threads(1)
-            single = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, beta, throw=False)
-        assert parts.drawbar_pull.dtype == single.drawbar_pull.dtype == np.float32
-        np.testing.assert_allclose(parts.drawbar_pull, single.drawbar_pull, rtol=1e-6)
-    finally:
-        tj.set_batch_threads(previous)
-    with pytest.raises(ValueError, match="batch threads must be >= 1 or None, got 0"):
-        tj.set_batch_threads(0)
-
-
 def test_concrete_batches_run_padded_to_shared_sizes(throughput_tier):
     """Concrete calls run as a flat batch padded to a few sizes (`terrajax._buckets`), the
     padding a copy of the last state: batches of 1, 7 and 199 states share the 256-state

@@ -87,7 +87,8 @@ def test_the_fit_keeps_the_best_final_cost_not_the_best_screened_start():
 
 
 def test_cmu_grouser_default_fit_is_finite():
-    """Issue 14 #8 reproduction: the shipped grouser log with default arguments (4 starts)."""
+    """Issue 14 #8 reproduction: the shipped grouser log with default arguments (but 4
+    starts, laid out by the default plan's Halton design)."""
     with pytest.warns(fitting.DomainWarning, match="27 of 189 rows left out"):
         log = fitting.load_log(fitting.builtin_log("cmu_k10mini/grouser"))
     # The default free set (skid fields and lam_s: this log brakes and has

@@ -36,6 +36,8 @@ WHITE_BOX = {
     ("tests/test_fit_design.py", "fitting._transforms"): "maps a start back to a soil",
     ("tests/test_fit_design.py", "fitting._core"): "the winner rule of the multi-start loop "
     "on a two-minimum objective",
+    ("tests/test_batch_threads.py", "terrajax._buckets"): "that a batch ran in parts",
+    ("tests/test_batch_threads.py", "terrajax._sweep"): "that a sweep ran in parts",
     ("tests/test_fit.py", "fitting._synth"): "shrinks the piece size to test pieces",
     ("tests/test_fastmath.py", "terrajax._fastmath"): "each per-node function against "
     "libm on its stated range (internal: the kernel's building blocks)",

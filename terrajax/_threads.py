@@ -1,0 +1,126 @@
+"""Both cores for large concrete batches: equal parts, one thread each.
+
+XLA:CPU parallelises each fusion of one call over the cores, but the wheel
+kernel is a sequence of small fusions inside loops (blocks of states, the
+sinkage solve's steps), and one call scaled 1.41x from one core to two.
+Calls of the same compiled kernel on parts of a batch, made at once from
+several threads, give each core a whole part: measured in session 13 on the
+2-core CPU, `tj.wheel_forces` on 65 536 states 3.5e5 -> 4.6e5 states/s
+(one core 2.41e5: 1.92x). JAX releases the GIL while a call runs.
+
+`wheel_forces`, `forces_at_sinkage` (`terrajax._buckets`) and `sweep`
+(`terrajax._sweep`) split a batch only when eager (a caller's trace stages
+one call), on a CPU, and only into parts of at least
+`PARALLEL_MIN_PART_BLOCKS` blocks, which compile for throughput. Measured:
+`sweep` of 200 000 points 3.2e5 -> 4.5e5 points/s (one core 2.4e5).
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+
+import jax
+
+__all__ = [
+    "PARALLEL_MIN_PART_BLOCKS",
+    "set_batch_threads",
+    "batch_threads",
+    "usable_cores",
+    "in_threads",
+]
+
+#: A batch runs in parts only when each part holds at least this many blocks
+#: (`CHUNK_STATES`): a part of one block would be compiled for latency
+#: (`LATENCY_MAX_ELEMENTS` is one block) and gain little.
+PARALLEL_MIN_PART_BLOCKS = 2
+
+_THREADS: list[int | None] = [None]
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity: `taskset` counts)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def set_batch_threads(threads: int | None) -> int | None:
+    """How many threads a large concrete batch of `wheel_forces`, `forces_at_sinkage`
+    or `sweep` runs on.
+
+    A batch of at least ``threads * PARALLEL_MIN_PART_BLOCKS`` blocks (of
+    `CHUNK_STATES` states; a sweep's `chunk` points) runs in equal parts, each
+    a call of the same compiled kernel, `threads` at a time from a pool of
+    threads, on a CPU only. Each state's results are those of one call, to
+    rounding where a part's shape compiles differently (tested: equal to
+    1e-13 relative; a sweep's parts bitwise). Calls traced by a caller's
+    `jit`, `grad` or `vmap` are never split. Each part counts as one call of
+    its entry point towards the latency tier's `LATENCY_CALLS`.
+
+    Args:
+        threads: Threads (>= 1; 1: one call, as before session 13), or None
+            (the default: the cores this process may use, `usable_cores`).
+
+    Returns:
+        The previous setting (to restore it).
+
+    Raises:
+        ValueError: `threads` < 1.
+    """
+    if threads is not None and int(threads) < 1:
+        raise ValueError(f"batch threads must be >= 1 or None, got {threads!r}")
+    previous, _THREADS[0] = _THREADS[0], None if threads is None else int(threads)
+    return previous
+
+
+def batch_threads() -> int:
+    """The threads a large batch runs on now (`set_batch_threads`); 1 unless the
+    default device is a CPU (the parts' gain is XLA:CPU's, measured there only)."""
+    device = jax.config.jax_default_device or jax.devices()[0]
+    if getattr(device, "platform", device) != "cpu":
+        return 1
+    return usable_cores() if _THREADS[0] is None else _THREADS[0]
+
+
+_LOCK = threading.Lock()
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    with _LOCK:
+        if workers not in _POOLS:
+            _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="terrajax-part")
+        return _POOLS[workers]
+
+
+# A forked child has the executors but not their threads: it makes its own.
+os.register_at_fork(after_in_child=_POOLS.clear)
+
+
+def in_threads(fn: Callable, items: Iterable, threads: int) -> Iterator:
+    """fn(item) for each item, `threads` at a time, results in order.
+
+    Each call runs under the caller's JAX configuration (contexts such as
+    `jax.enable_x64` are per thread: without this, the parts of an
+    `enable_x64(True)` block ran in float32) and is waited for in its
+    thread. At most `threads` results are held before the caller takes
+    them, so memory grows with the parts in flight, not with their number.
+    """
+    x64, device = jax.config.jax_enable_x64, jax.config.jax_default_device
+
+    def call(item):
+        with jax.enable_x64(x64), jax.default_device(device):
+            return jax.block_until_ready(fn(item))
+
+    pool, pending = _pool(threads), collections.deque()
+    for item in items:
+        if len(pending) == threads:
+            yield pending.popleft().result()
+        pending.append(pool.submit(call, item))
+    while pending:
+        yield pending.popleft().result()
