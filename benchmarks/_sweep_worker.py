@@ -1,7 +1,9 @@
 """One sweep size in a fresh process, so its peak memory is its own.
 
 ``python -m benchmarks._sweep_worker --size N --dtype float64 --chunk 4096
-[--repeats 3] [--devices D]`` prints one JSON line: compile time, run-time
+[--repeats 3] [--devices D]`` times `tj.sweep` (since session 13: before, the
+compiled `kernels.sweep_grid` alone, which runs as one call) and prints one
+JSON line: compile time (the first call less a later one), run-time
 summary, and memory: the process RSS high-water mark (VmHWM, which includes
 everything the process ever touched: Python, JAX, XLA, compiled code) and,
 where the backend reports them (GPU), the device allocator's peak bytes.
@@ -75,17 +77,17 @@ def main(argv=None) -> dict:
     ndev = jax.local_device_count() if args.devices is None else args.devices
     chunk = int(max(1, min(args.chunk, -(-args.size // ndev))))
     dtype = jnp.result_type(float)
-    axes = tuple(jnp.asarray(v, dtype) for v in coords.values())
     rss_before_kb = _status_kb("VmRSS")
-    # Same compiled function as tj.sweep's throughput tier (tj.sweep adds
-    # validation, and compiles grids of at most 4096 points for latency in a
-    # process's first 16 calls), AOT so that the compile time is measured on
-    # its own.
-    t_compile, compiled = timed(
-        lambda: tj.kernels.sweep_grid.lower(
-            soil, wheel, tj.EARTH, axes, chunk=chunk, nodes=tj.DEFAULT_NODES, num_devices=ndev
-        ).compile()
-    )
+
+    def public():
+        # tj.sweep itself: validation and, on a CPU with several cores, parts of the
+        # grid on threads (`tj.set_batch_threads`); the grid's point count decides
+        # the compile tier, so a grid above 4096 points compiles for throughput.
+        r = tj.sweep(soil, wheel, **coords, chunk=chunk, devices=ndev)
+        return jax.block_until_ready((r.drawbar_pull, r.side_force, r.torque, r.sinkage, r.status))
+
+    first_s, out = timed(public)  # compiles
+    del out
     rss_compiled_kb = _status_kb("VmRSS")
     hwm_compile_kb = _status_kb("VmHWM")
     hwm_reset = _reset_hwm()  # so that VmHWM below is the sweep's peak, not XLA's
@@ -93,8 +95,9 @@ def main(argv=None) -> dict:
     out = None
     for _ in range(max(1, args.repeats)):
         del out  # free the previous result first: peak = one output, not two
-        t, out = timed(lambda: jax.block_until_ready(compiled(soil, wheel, tj.EARTH, axes)))
+        t, out = timed(public)
         times.append(t)
+    t_compile = max(first_s - float(np.median(times)), 0.0)
     status = np.asarray(out[-1])
     out_bytes = sum(int(o.size) * o.dtype.itemsize for o in out)
     mem = {}
@@ -116,6 +119,7 @@ def main(argv=None) -> dict:
         platform=jax.devices()[0].platform,
         device_kind=jax.devices()[0].device_kind,
         compile_s=t_compile,
+        first_call_s=first_s,
         timing=summarize(times),
         points_per_s=args.size / float(np.median(times)),
         ns_per_point=float(np.median(times)) / args.size * 1e9,

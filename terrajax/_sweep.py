@@ -143,6 +143,12 @@ def _write_part(outs, part, start):
     return tuple(jax.lax.dynamic_update_slice(o, p, (start,)) for o, p in zip(outs, part))
 
 
+@functools.partial(jax.jit, static_argnums=1, donate_argnums=0)
+def _reshape_donated(outs, sizes):
+    # Donated: the grid's shape without a second copy of its outputs.
+    return tuple(o.reshape(sizes) for o in outs)
+
+
 #: Points per part of a sweep run in parts (whole chunks; a multiple of them):
 #: memory beyond the output is the parts in flight, one per thread.
 PART_CHUNKS = 64
@@ -171,7 +177,7 @@ def _sweep_in_parts(soil, wheel, gravity, axes, chunk, nodes, threads):
     )
     for start, part in zip(starts, parts):
         outs = _write_part(outs, part, np.int32(start))
-    return tuple(o.reshape(sizes) for o in outs)
+    return _reshape_donated(outs, sizes)
 
 
 def _blocks_in_place(fn, total, chunk):
