@@ -208,6 +208,16 @@ def preload_programs(keys) -> threading.Thread:
     return thread
 
 
+def _release(key: str, mark: threading.Event, compiled) -> None:
+    """Ends this thread's load or compile of `key` (`ProgramCache._loaded`)."""
+    with _LOCK:
+        if _LOADING.get(key) is mark:
+            if compiled is not None:
+                _MEMORY.setdefault(key, compiled)
+            del _LOADING[key]
+    mark.set()
+
+
 class ProgramCache:
     """The compiled programs of one jitted function, in memory and on disk.
 
@@ -298,15 +308,20 @@ class ProgramCache:
         except Exception:  # not keyable (or a call jit will reject): plain jit
             return NotImplemented
         key = hashlib.sha256("\n".join(parts).encode()).hexdigest()
-        compiled = self._loaded(key)
+        compiled, mark = self._loaded(key)
         if compiled is None:
-            lowered = self._jitted.lower(*args, **kwargs)
-            fresh, compiled = compiled_fresh(lowered.compile)
-            if not fresh:  # from one of JAX's caches: not storable, so compile it
-                salted = {**self._options, SALT_OPTION: f"^terrajax-program-{key}$"}
-                fresh, compiled = compiled_fresh(lambda: compile_past_jax_cache(lowered, salted))
-            if fresh:
-                self._store(key, compiled)
+            try:
+                lowered = self._jitted.lower(*args, **kwargs)
+                fresh, compiled = compiled_fresh(lowered.compile)
+                if not fresh:  # from one of JAX's caches: not storable, so compile it
+                    salted = {**self._options, SALT_OPTION: f"^terrajax-program-{key}$"}
+                    fresh, compiled = compiled_fresh(
+                        lambda: compile_past_jax_cache(lowered, salted)
+                    )
+                if fresh:
+                    self._store(key, compiled)
+            finally:
+                _release(key, mark, compiled)
         with _LOCK:
             _MEMORY[key] = compiled
             _USED.setdefault(key)
@@ -316,31 +331,30 @@ class ProgramCache:
         return _DIR[0] / f"{key}.program"
 
     def _loaded(self, key: str):
-        """The program of `key` from memory or the folder (None: neither has it).
+        """(the program of `key` from memory or the folder, None) or (None, a mark).
 
-        One load per key: a load another thread (`preload_programs`) has
-        started is waited for, and one started here is marked for the others.
+        One load or compile per key: one another thread (`preload_programs`, or
+        a batch's other parts, `terrajax._threads`) has started is waited for.
+        When neither has the program, the key stays marked for the caller,
+        which compiles it and then calls `_release` with the mark.
         """
-        mine, compiled = threading.Event(), None
+        mine, compiled, keep = threading.Event(), None, False
         try:
             while True:
                 with _LOCK:
                     compiled = _MEMORY.get(key)
                     if compiled is not None:
-                        return compiled
+                        return compiled, None
                     loading = _LOADING.setdefault(key, mine)
                 if loading is mine:
                     break
                 loading.wait()
             compiled = load_program(self._path(key))
-            return compiled
+            keep = compiled is None
+            return compiled, (mine if keep else None)
         finally:
-            with _LOCK:
-                if _LOADING.get(key) is mine:
-                    if compiled is not None:
-                        _MEMORY.setdefault(key, compiled)
-                    del _LOADING[key]
-            mine.set()
+            if not keep:
+                _release(key, mine, compiled)
 
     def _store(self, key: str, compiled) -> None:
         from jax.experimental import serialize_executable

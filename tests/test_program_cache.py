@@ -234,3 +234,42 @@ def test_the_stamp_covers_the_packages_named():
     with jax.enable_x64(not jax.config.jax_enable_x64):  # the calling thread's float64 mode
         other = tj.program_cache_stamp()
     assert other != tj.program_cache_stamp()
+
+
+@tj.jit
+def _cubed_sum(x):
+    return jnp.sum(jnp.cos(x) ** 3)
+
+
+def test_threads_calling_a_new_program_at_once_compile_it_once(cache_dir):
+    """The parts of a batch (`terrajax._threads`) reach a new program together:
+    one thread compiles it, the others wait for it instead of compiling it too."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    x = jnp.linspace(0.0, 1.0, 11)
+    start = threading.Barrier(4)
+
+    def call(_):
+        start.wait()
+        return float(_cubed_sum(x))
+
+    def run():
+        with ThreadPoolExecutor(4) as pool:
+            return list(pool.map(call, range(4)))
+
+    compiles = []
+
+    def listen(event, duration, **kwargs):
+        if event.endswith("backend_compile_duration"):
+            compiles.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        outs = run()
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert len(compiles) == 1
+    assert outs == [outs[0]] * 4
+    assert outs[0] == pytest.approx(float(np.sum(np.cos(np.asarray(x)) ** 3)), rel=1e-14)
+    assert len(list(cache_dir.glob("*.program"))) == 1
