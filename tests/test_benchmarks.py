@@ -46,6 +46,7 @@ def test_quick_run_writes_expected_json(tmp_path):
         "terrajax_f64",
         "terrajax_f64_reference",
         "terrajax_f32",
+        "terrajax_f64_public",
         "numpy_f64_default",
         "numpy_f64_reference",
         "scipy_pointwise_f64",
@@ -59,6 +60,8 @@ def test_quick_run_writes_expected_json(tmp_path):
     assert contact["terrajax_f64"]["max_err_vs_scipy"] <= 1e-7
     assert contact["terrajax_f64_reference"]["max_err_vs_scipy"] <= 1e-10
     assert contact["terrajax_f32"]["dtype"] == "float32"
+    # the public entry point computes in float64 (its parts too: the caller's x64)
+    assert contact["terrajax_f64_public"]["max_err_vs_scipy"] <= 1e-7
     (size,) = run["benchmarks"]["sweep"]["sizes"]
     assert size["size"] == 1000 and size["successful"] == 1000
     assert {"compile_s", "timing", "rss_peak_kb", "output_bytes", "ns_per_point"} <= set(size)
