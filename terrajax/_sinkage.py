@@ -58,6 +58,7 @@ from ._solvers import quadrature_tolerance, safeguarded_secant
 from ._validation import as_state_arrays, check_domain, field_shapes, state_is_valid, validate_state
 
 __all__ = [
+    "recompute_in_reverse",
     "wheel_forces",
     "unchecked_wheel_forces",
     "wheel_forces_jit",
@@ -240,37 +241,41 @@ def _blocked(fn, arrays, statics, chunk):
         full = [next(it) if st else x for x, st in zip(leaves, is_state)]
         return fn(tree.unflatten(full), *statics)
 
-    out = jax.lax.map(one, mapped)
+    out = jax.lax.map(recompute_in_reverse(one), mapped)
     return jax.tree_util.tree_map(lambda x: x.reshape(-1)[:size].reshape(shape), out)
 
 
-def _wheel_forces_block(args, nodes):
-    # Reverse mode keeps only the inputs and the solved sinkage of each state
-    # and recomputes the force integrals' linearisation in the backward pass:
-    # storing it, (states x nodes) residuals of every block of a sweep, made the
-    # backward pass memory-bound. The gradient of a sweep: 3.3x -> 1.8x its
-    # forward pass (`benchmarks/bench_grad.py`, session 13); forward mode (fits'
-    # jacfwd) and plain calls are unchanged (a checkpoint only acts when
-    # linearised). prevent_cse=False: the blocks run inside loops (lax.map, the
-    # sweep's fori_loop), which keep XLA from merging the recomputation away;
-    # with the barrier the default adds, a 20-log fit batch took 0.92 s against 0.86.
+#: The name of the solved sinkage in the kernel's jaxpr (`recompute_in_reverse`).
+SINKAGE_NAME = "terrajax_sinkage"
+
+
+def recompute_in_reverse(fn):
+    """`fn` (a block of wheel-force evaluations) whose reverse-mode derivative keeps
+    only its inputs and the solved sinkage and recomputes the force integrals'
+    linearisation in the backward pass.
+
+    For the loops over blocks (`_blocked`'s `lax.map`, a sweep's chunks): storing
+    that linearisation, (states x nodes) residuals of every block, made the
+    backward pass memory-bound. The gradient of a sweep: 3.3x -> 1.8x its forward
+    pass (`benchmarks/bench_grad.py`, session 13). Forward mode (fits' jacfwd)
+    and plain calls are unchanged. Not applied to a single block: its programs
+    (the report's solvers) compiled 10 % slower with it and gain nothing.
+    prevent_cse=False: inside a loop XLA cannot merge the recomputation away;
+    with the barrier the default adds, a 20-log fit batch took 0.92 s against 0.86.
+    """
     return jax.checkpoint(
-        _wheel_forces_state,
-        static_argnums=1,
+        fn,
         prevent_cse=False,
-        policy=jax.checkpoint_policies.save_only_these_names(_SINKAGE_NAME),
-    )(args, nodes)
+        policy=jax.checkpoint_policies.save_only_these_names(SINKAGE_NAME),
+    )
 
 
-_SINKAGE_NAME = "terrajax_sinkage"
-
-
-def _wheel_forces_state(args, nodes):
+def _wheel_forces_block(args, nodes):
     soil, wheel, load, slip, slip_angle, gravity = args
     valid = state_is_valid(soil, wheel, slip, slip_angle, gravity) & (load > 0) & jnp.isfinite(load)
     safe_load = jnp.where(valid, load, 1.0)
     h, status, steps = solve_sinkage(soil, wheel, safe_load, slip, slip_angle, gravity, nodes=nodes)
-    h = checkpoint_name(h, _SINKAGE_NAME)
+    h = checkpoint_name(h, SINKAGE_NAME)
     out, h = forces_at_root(nodes, soil, wheel, safe_load, slip, slip_angle, gravity, h)
     # The contract of `successful`, checked on the residual at the returned h.
     rtol = residual_tolerance(jnp.result_type(h), nodes)

@@ -25,6 +25,7 @@ from ._distributed import local_mesh
 from ._gravity import EARTH
 from ._params import Soil, Wheel, is_concrete
 from ._sinkage import CHUNK_STATES
+from ._sinkage import recompute_in_reverse
 from ._sinkage import unchecked_wheel_forces as _wheel_forces
 from ._threads import PARALLEL_MIN_PART_BLOCKS, batch_threads, in_threads
 
@@ -108,11 +109,11 @@ def _sweep_flat(soil, wheel, gravity, axes, *, chunk, nodes, num_devices):
     point = _point_forces(soil, wheel, gravity, axes, nodes)
 
     if num_devices == 1:
-        blocks = _blocks_in_place(jax.vmap(point), total, min(chunk, total))
+        blocks = _blocks_in_place(recompute_in_reverse(jax.vmap(point)), total, min(chunk, total))
         return tuple(o.reshape(sizes) for o in blocks)
 
     def run(indices):
-        return jax.lax.map(jax.vmap(point), indices.reshape(-1, chunk))
+        return jax.lax.map(recompute_in_reverse(jax.vmap(point)), indices.reshape(-1, chunk))
 
     # check_vma=False: the kernel's while_loop starts from fresh (unvarying)
     # constants, which the varying-manual-axes check rejects; the shards
