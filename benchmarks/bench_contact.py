@@ -169,9 +169,14 @@ def run(
         # The public entry point on host arrays: validation, shape buckets and, for
         # a large batch, one part per usable core (`tj.set_batch_threads`).
         st_host = tuple(np.asarray(st[k]) for k in ("load", "slip", "slip_angle"))
-        block(tj.wheel_forces(soil, wheel, *st_host, throw=False))  # compile
+        st_host32 = tuple(a.astype(np.float32) for a in st_host)
+        for host in (st_host, st_host32):
+            block(tj.wheel_forces(soil, wheel, *host, throw=False))  # compile
         cands["terrajax_f64_public"] = lambda: block(
             tj.wheel_forces(soil, wheel, *st_host, throw=False)
+        )
+        cands["terrajax_f32_public"] = lambda: block(
+            tj.wheel_forces(soil, wheel, *st_host32, throw=False)
         )
         cands.update(
             {
@@ -198,6 +203,7 @@ def run(
 
         outs = {name: compiled[name][0](soil, wheel, *args[name], 9.80665) for name in levels}
         outs["terrajax_f64_public"] = tj.wheel_forces(soil, wheel, *st_host, throw=False)
+        outs["terrajax_f32_public"] = tj.wheel_forces(soil, wheel, *st_host32, throw=False)
         steps = {k: float(np.mean(np.asarray(o.num_steps))) for k, o in outs.items()}
         ok = {k: int(np.sum(np.asarray(o.status) == 0)) for k, o in outs.items()}
         outs = {
@@ -215,6 +221,7 @@ def run(
     sizes = dict(
         {k: n for k in levels},
         terrajax_f64_public=n,
+        terrajax_f32_public=n,
         numpy_f64_default=n_np,
         numpy_f64_reference=n_np,
         scipy_pointwise_f64=n_sp,
@@ -251,7 +258,7 @@ def run(
             entry["dtype"], entry["nodes"] = levels[name]
         res["candidates"][name] = entry
     c = res["candidates"]
-    for name in (*levels, "terrajax_f64_public"):
+    for name in (*levels, "terrajax_f64_public", "terrajax_f32_public"):
         # Against the NumPy baseline of the same level (float32 at the default).
         base = "numpy_f64_reference" if name.endswith("reference") else "numpy_f64_default"
         c[name]["x_numpy"] = c[name]["states_per_s"] / c[base]["states_per_s"]

@@ -47,6 +47,7 @@ def test_quick_run_writes_expected_json(tmp_path):
         "terrajax_f64_reference",
         "terrajax_f32",
         "terrajax_f64_public",
+        "terrajax_f32_public",
         "numpy_f64_default",
         "numpy_f64_reference",
         "scipy_pointwise_f64",
@@ -62,6 +63,7 @@ def test_quick_run_writes_expected_json(tmp_path):
     assert contact["terrajax_f32"]["dtype"] == "float32"
     # the public entry point computes in float64 (its parts too: the caller's x64)
     assert contact["terrajax_f64_public"]["max_err_vs_scipy"] <= 1e-7
+    assert 1e-7 < contact["terrajax_f32_public"]["max_err_vs_scipy"] <= 1e-4  # float32
     (size,) = run["benchmarks"]["sweep"]["sizes"]
     assert size["size"] == 1000 and size["successful"] == 1000
     assert {"compile_s", "timing", "rss_peak_kb", "output_bytes", "ns_per_point"} <= set(size)
