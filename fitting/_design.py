@@ -114,18 +114,26 @@ def halton(n: int, dim: int) -> np.ndarray:
     return out
 
 
-def start_design(u0: np.ndarray, n: int, design: str) -> np.ndarray:
+def start_design(u0: np.ndarray, n: int, design: str, lead=()) -> np.ndarray:
     """(n, p) starts in transformed space: `u0` (the initial soil) first.
 
     Args:
         u0: Initial soil in transformed space, (p,).
         n: Number of starts (>= 1).
         design: ``"sign"`` or ``"halton"``.
+        lead: Coordinates given the Halton sequence's lowest bases (2, 3, ...),
+            whose points cover their plane best: unscrambled, the high bases'
+            first points lie on a few lines. `setup` passes the skid fields
+            (on the CMU log with braking 7 of the 16 polished starts then
+            reach the lowest basin, against 5 with them last).
     """
     u0 = np.asarray(u0, float)
     p = u0.shape[0]
     if design == "halton":
-        return np.vstack([u0, u0 + HALTON_HALF_WIDTH * (2.0 * halton(n - 1, p) - 1.0)])
+        order = list(lead) + [i for i in range(p) if i not in set(lead)]
+        points = np.empty((n - 1, p))
+        points[:, order] = halton(n - 1, p)
+        return np.vstack([u0, u0 + HALTON_HALF_WIDTH * (2.0 * points - 1.0)])
     if design != "sign":
         raise ValueError(f"design must be one of {DESIGNS}, got {design!r}")
     # Deterministic spread: sign patterns of a Sylvester-Hadamard matrix, half a

@@ -16,7 +16,15 @@ import terrajax as tj
 
 from ._result import IdentifiabilityWarning
 from ._design import start_design
-from ._transforms import BOUNDS, SOIL_FIELDS, SWITCH_ON_START, Spec, inverse, kind_of
+from ._transforms import (
+    BOUNDS,
+    BRAKING_FREE,
+    SOIL_FIELDS,
+    SWITCH_ON_START,
+    Spec,
+    inverse,
+    kind_of,
+)
 
 __all__ = ["resolve_soil", "setup"]
 
@@ -114,7 +122,8 @@ def setup(initial, free, fixed, widths, starts, bounds=None, design="sign"):
     if isinstance(starts, int):
         if starts < 1:
             raise ValueError(f"starts must be >= 1, got {starts}")
-        rows_u = list(start_design(u0, starts, design))
+        lead = [i for i, f in enumerate(free) if f in BRAKING_FREE]
+        rows_u = list(start_design(u0, starts, design, lead))
     else:
         rows_u = []
         for s in starts:

@@ -37,6 +37,10 @@ def test_start_designs_begin_at_the_initial_soil():
     width = _design.HALTON_HALF_WIDTH
     assert np.abs(halton - u0).max() < width and np.abs(halton - u0).max() > 0.95 * width
     assert np.unique(halton, axis=0).shape[0] == 128
+    # lead coordinates take the lowest bases: coordinate 2 gets base 2's points
+    led = _design.start_design(u0, 8, "halton", lead=[2])
+    np.testing.assert_allclose(led[1:, 2] - u0[2], width * (2 * _design.halton(7, 1)[:, 0] - 1))
+    np.testing.assert_allclose(led[1:, 0] - u0[0], width * (2 * _design.halton(7, 2)[:, 1] - 1))
     with pytest.raises(ValueError, match="design must be one of"):
         _design.start_design(u0, 4, "grid")
     with pytest.raises(ValueError, match="design must be one of"):
