@@ -27,7 +27,8 @@ class FitOptions:
             around it), explicit start soils (`terrajax.Soil`, preset names or
             TOML paths), or ``None`` (the default): `fitting.default_starts` of
             the free set, 4, or 128 when a skid field is free (its cost surface
-            is rugged, docs/fitting.md).
+            is rugged, docs/fitting.md; 16, each polished, with
+            ``screen="lbfgs"``, which screens its starts at once).
         design: Layout of a number of starts in transformed space: ``"sign"``
             (sign patterns, half a unit from the initial soil) or ``"halton"``
             (a Halton sequence filling a box one unit either way); ``None``
@@ -146,11 +147,19 @@ def resolve_options(
     return opts.replace(**overrides) if overrides else opts
 
 
+#: Starts of a default plan screened by L-BFGS (`with_plan`).
+LBFGS_MAX_STARTS = 16
+
+
 def with_plan(opts: FitOptions, free) -> FitOptions:
     """`opts` with the start fields it leaves open (``None``) taken from the
     `fitting._design.default_plan` of the free fields `free`; `polish` only
-    when `starts` is open too (a user's start count is polished whole)."""
+    when `starts` is open too (a user's start count is polished whole). The
+    L-BFGS screen runs its starts at once (vmapped: memory grows with them),
+    so its plan keeps at most `LBFGS_MAX_STARTS`, each polished."""
     plan = default_plan(free)
+    if opts.screen == "lbfgs" and plan.starts > LBFGS_MAX_STARTS:
+        plan = plan._replace(starts=LBFGS_MAX_STARTS, polish=None)
     changes = {}
     if opts.starts is None:
         changes["starts"] = plan.starts

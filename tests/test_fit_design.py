@@ -108,3 +108,23 @@ def test_a_start_whose_rows_fail_does_not_win():
     assert np.isfinite(np.asarray(final)).all()
     sol, _, _ = _core._multistart(fn_with(-9.0), starts, starts, inf, 2, ctl, cfg, carries)
     assert float(sol.x[0]) == pytest.approx(left, abs=1e-4)
+
+
+def test_the_default_plan_fills_only_what_the_options_leave_open():
+    """`with_plan`: a braking fit's open fields take the plan (128 Halton starts, 12
+    screening iterations, the best 16 polished); a user's start count is polished
+    whole and a user's design or screen length is kept; the vmapped L-BFGS screen
+    keeps at most 16 starts."""
+    from fitting import _options
+
+    skid = ("c", "phi", "n1_skid", "front_bulldozing")
+    opts = _options.with_plan(fitting.FitOptions(), skid)
+    assert (opts.starts, opts.design, opts.screen_iter, opts.polish) == (128, "halton", 12, 16)
+    opts = _options.with_plan(fitting.FitOptions(starts=32), skid)
+    assert (opts.starts, opts.design, opts.polish) == (32, "halton", None)
+    opts = _options.with_plan(fitting.FitOptions(design="sign", screen_iter=6), skid)
+    assert (opts.design, opts.screen_iter) == ("sign", 6)
+    opts = _options.with_plan(fitting.FitOptions(screen="lbfgs"), skid)
+    assert (opts.starts, opts.polish) == (16, None)
+    opts = _options.with_plan(fitting.FitOptions(), ("c", "phi"))
+    assert (opts.starts, opts.design, opts.screen_iter, opts.polish) == (4, "sign", 6, None)

@@ -34,6 +34,7 @@ WHITE_BOX = {
     ("tests/test_fit_design.py", "fitting._design"): "the start layouts in transformed space",
     ("tests/test_fit_design.py", "fitting._start"): "the start centre of switched-on fields",
     ("tests/test_fit_design.py", "fitting._transforms"): "maps a start back to a soil",
+    ("tests/test_fit_design.py", "fitting._options"): "how the default plan fills the open options",
     ("tests/test_fit_design.py", "fitting._core"): "the winner rule of the multi-start loop "
     "on a two-minimum objective",
     ("tests/test_batch_threads.py", "terrajax._buckets"): "that a batch ran in parts",
