@@ -120,6 +120,49 @@ def _jnp_rows(rows: Rows) -> Rows:
     return Rows(*(jnp.asarray(f) for f in rows))
 
 
+#: A batch is fitted on several threads (`terrajax.batch_threads`) only when each
+#: gets at least this many logs.
+_LOGS_PER_THREAD = 2
+
+
+def _fit_in_threads(per_log, scales, base, rows: Rows, gravity, ctl, cfg, lanes, threads):
+    """`fit_batch_jit` on `threads` equal groups of logs, one call per thread, joined.
+
+    One compiled call fits its logs one after another (`lanes=1`) and XLA
+    spreads each small step over the cores; groups on threads keep each core
+    on whole fits (measured, 20 synthetic 200-row logs: 0.86-0.94 -> 0.63 s on
+    2 cores, results identical). The last group is padded with copies of the
+    last log (equal groups: one compilation), dropped after.
+    """
+    n = per_log.shape[0]
+    size = -(-n // threads)
+    pad = size * threads - n
+
+    def padded(a):
+        a = np.asarray(a)
+        return np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a
+
+    per_log, rows = padded(per_log), Rows(*(padded(f) for f in rows))
+
+    def group(i):
+        part = slice(i * size, (i + 1) * size)
+        return fit_batch_jit(
+            jnp.asarray(per_log[part]),
+            jnp.asarray(scales),
+            base,
+            _jnp_rows(Rows(*(f[part] for f in rows))),
+            gravity,
+            ctl,
+            cfg,
+            lanes,
+        )
+
+    outs = list(tj.in_threads(group, range(threads), threads))
+    return jax.tree_util.tree_map(
+        lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n], *outs
+    )
+
+
 def fit_soil(
     log_or_logs: WheelLog | Sequence[WheelLog],
     initial: tj.Soil | str | None = None,
@@ -225,7 +268,10 @@ def fit_soil_batch(
             another inside the compiled call, each stopping at its own
             convergence (on a CPU the cheapest: a vmapped loop runs every log
             until the slowest stops); ``None``: all at once (`vmap`), for
-            accelerators; k: groups of k.
+            accelerators; k: groups of k. On one CPU device with
+            ``lanes`` not None the logs are also split into equal groups, one
+            compiled call per thread (`terrajax.set_batch_threads`; at least
+            two logs per thread).
 
     Returns:
         One :class:`FitResult` per element of `logs`, in order; each equals
@@ -291,7 +337,10 @@ def fit_soil_batch(
             k_i = float(init.kc) / float(part.width[0]) + float(init.kphi)
             per_log[i, :, k_idx] += math.log(k_i / float(base.kphi))
     n_dev = jax.local_device_count() if devices is None else int(devices)
-    if n_dev == 1:
+    threads = min(tj.batch_threads(), len(parts) // _LOGS_PER_THREAD)
+    if n_dev == 1 and lanes is not None and threads > 1:
+        out = _fit_in_threads(per_log, scales, base, rows, opts.gravity, ctl, cfg, lanes, threads)
+    elif n_dev == 1:
         out = fit_batch_jit(
             jnp.asarray(per_log),
             jnp.asarray(scales),

@@ -19,6 +19,8 @@ from ._jit import jit as jit
 from ._jit import compile_mode as compile_mode
 from ._jit import set_compile_mode as set_compile_mode
 from ._threads import set_batch_threads as set_batch_threads
+from ._threads import batch_threads as batch_threads
+from ._threads import in_threads as in_threads
 from ._program_cache import program_cache_dir as program_cache_dir
 from ._program_cache import program_cache_max_bytes as program_cache_max_bytes
 from ._program_cache import preload_programs as preload_programs

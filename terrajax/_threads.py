@@ -102,8 +102,9 @@ def _pool(workers: int) -> ThreadPoolExecutor:
 os.register_at_fork(after_in_child=_POOLS.clear)
 
 
-def in_threads(fn: Callable, items: Iterable, threads: int) -> Iterator:
-    """fn(item) for each item, `threads` at a time, results in order.
+def in_threads(fn: Callable, items: Iterable, threads: int | None = None) -> Iterator:
+    """fn(item) for each item, `threads` at a time (default `batch_threads()`),
+    results in order: for calls of compiled programs on parts of a batch.
 
     Each call runs under the caller's JAX configuration (contexts such as
     `jax.enable_x64` are per thread: without this, the parts of an
@@ -111,6 +112,7 @@ def in_threads(fn: Callable, items: Iterable, threads: int) -> Iterator:
     thread. At most `threads` results are held before the caller takes
     them, so memory grows with the parts in flight, not with their number.
     """
+    threads = batch_threads() if threads is None else int(threads)
     x64, device = jax.config.jax_enable_x64, jax.config.jax_default_device
 
     def call(item):

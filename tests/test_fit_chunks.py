@@ -169,3 +169,35 @@ def test_batch_sequential_and_vmapped_equal_single_fits():
             assert b.values[name] == pytest.approx(one.values[name], rel=1e-8), name
             assert a.stderr[name] == pytest.approx(one.stderr[name], rel=1e-6), name
         assert a.iterations == one.iterations  # each log stops at its own convergence
+
+
+def test_a_batch_on_threads_equals_one_call(monkeypatch):
+    """On one CPU device a batch of at least two logs per thread is fitted as equal
+    groups, one compiled call per thread, the last group padded with copies of the
+    last log: each log's fit is the one-call fit's (the same values, errors and
+    iterations)."""
+    from fitting import _fit
+
+    groups = []
+    real = _fit._fit_in_threads
+    monkeypatch.setattr(_fit, "_fit_in_threads", lambda *a: groups.append(a[-1]) or real(*a))
+    wheel = tj.Wheel(0.09, 0.11)
+    logs = [
+        fitting.synthesize(
+            TRUE, wheel, [0.05, 0.3, 0.7], np.deg2rad([0.0, 20.0]), [50.0], noise=0.02, seed=s
+        )
+        for s in range(5)
+    ]
+    free = ("c", "phi", "kx0")
+    opts = fitting.FitOptions(starts=1)
+    previous = tj.set_batch_threads(1)
+    try:
+        one = fitting.fit_soil_batch(logs, TRUE, free, None, opts)
+        tj.set_batch_threads(2)
+        two = fitting.fit_soil_batch(logs, TRUE, free, None, opts)
+    finally:
+        tj.set_batch_threads(previous)
+    assert groups == [2]
+    for a, b in zip(one, two, strict=True):
+        assert a.values == b.values and a.stderr == b.stderr
+        assert a.iterations == b.iterations and a.n_rows == b.n_rows

@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 WHITE_BOX = {
     ("tests/test_fit_chunks.py", "fitting._core"): "chunked normal equations vs one "
     "Jacobian; the compiled fit's cache size",
+    ("tests/test_fit_chunks.py", "fitting._fit"): "that a batch was fitted on threads",
     ("tests/test_fit_chunks.py", "fitting._rows"): "builds the padded rows the core takes",
     ("tests/test_fit_chunks.py", "fitting._transforms"): "the transformed parameter space",
     ("tests/test_fit_extensions.py", "fitting._transforms"): "transform kinds and boxes "
