@@ -136,6 +136,7 @@ def _fit_in_threads(per_log, scales, base, rows: Rows, gravity, ctl, cfg, lanes,
     """
     n = per_log.shape[0]
     size = -(-n // threads)
+    threads = -(-n // size)  # no group of padding alone (9 logs on 4 threads: 3 of 3)
     pad = size * threads - n
 
     def padded(a):
@@ -251,7 +252,7 @@ def fit_soil_batch(
     lanes: int | None = 1,
     **overrides: Any,
 ) -> list[FitResult]:
-    """Fit many logs independently in one compiled call.
+    """Fit many logs independently in one compiled call (on a CPU, one per thread).
 
     Logs of unequal length are padded to a common bucketed length, the
     padding rows weighted 0; each log keeps its own wheel geometry. An

@@ -63,13 +63,14 @@ def bucket_size(size: int, block: int = SMALL_BUCKETS[-1]) -> int:
 
 def _parts(blocks: int) -> int:
     """Parts a padded batch of `blocks` blocks runs in (`terrajax._threads`): at most
-    one per thread and `PARALLEL_MIN_PART_BLOCKS` blocks each, the count that pads
-    least to equal parts (on 2 threads an odd count gains one block)."""
+    one per thread and at least `PARALLEL_MIN_PART_BLOCKS` blocks each; of those,
+    the count with the fewest blocks per part, then the least padding to equal
+    parts (on 2 threads an odd count gains one block)."""
     most = min(batch_threads(), blocks // PARALLEL_MIN_PART_BLOCKS)
     if most < 2:
         return 1
-    # Least padding to equal parts first, then the most parts.
-    return min(range(most, 1, -1), key=lambda p: (-(-blocks // p) * p - blocks, -p))
+    # The fewest blocks per part (the wall time) first, then the least padding.
+    return min(range(most, 1, -1), key=lambda p: (-(-blocks // p), -(-blocks // p) * p - blocks))
 
 
 def _run_in_parts(fn, padded, statics, bucket, parts):

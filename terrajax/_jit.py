@@ -117,31 +117,39 @@ def compile_mode() -> str:
     return _mode[0]
 
 
-def _top_level_check():
-    """A function telling whether JAX is tracing nothing (eager, top level), or None.
+def _trace_probe():
+    """JAX's internal test for "tracing nothing" (eager, top level), or None.
 
-    `compiler_options` are allowed on a top-level `jit` only: one staged into
-    a caller's `jit` (or `scan`, `vmap`, ...) raises. JAX has no public test
-    for "not being traced"; its internal one is used on the versions above
-    (where the options apply) and nowhere else.
+    JAX has no public one. A renamed internal gives None: then callers take
+    their traced path (plain `jax.jit`, no batch parts).
     """
-    if not COMPILER_OPTIONS:
-        return None
     try:
         from jax._src.core import trace_ctx
 
         return trace_ctx.is_top_level
-    except (ImportError, AttributeError):  # a renamed internal: plain jax.jit
+    except (ImportError, AttributeError):
         return None
 
 
+def _top_level_check():
+    """The probe where the compile options apply, else None.
+
+    `compiler_options` are allowed on a top-level `jit` only: one staged into
+    a caller's `jit` (or `scan`, `vmap`, ...) raises. The probe is used for
+    them on the versions above (where the options apply) and nowhere else.
+    """
+    return _trace_probe() if COMPILER_OPTIONS else None
+
+
 _is_top_level = _top_level_check()
+_probe = _trace_probe()
 
 
 def is_top_level() -> bool:
-    """Whether JAX is tracing nothing in this thread (an eager call); False where
-    this JAX cannot tell (then callers take their traced path)."""
-    return _is_top_level is not None and bool(_is_top_level())
+    """Whether JAX is tracing nothing in this thread (an eager call), whatever the
+    compile options; False where this JAX cannot tell (then callers take their
+    traced path)."""
+    return _probe is not None and bool(_probe())
 
 
 def _largest_array(args, kwargs) -> int:

@@ -1,7 +1,7 @@
 """Grid sweeps of the single-wheel model: load x slip x slip angle (x slope).
 
 A sweep is one compiled call, or on one device, eagerly, parts of
-`PART_CHUNKS` chunks run from one thread per usable core (`terrajax._threads`)
+at most `PART_POINTS` points run from one thread per usable core (`terrajax._threads`)
 and written into the outputs in place. The grid is never materialised: each
 chunk of flat indices is unravelled into coordinates inside the kernel, so
 the memory beyond the output is one chunk's working set per part in flight,
@@ -150,9 +150,10 @@ def _reshape_donated(outs, sizes):
     return tuple(o.reshape(sizes) for o in outs)
 
 
-#: Points per part of a sweep run in parts (whole chunks; a multiple of them):
-#: memory beyond the output is the parts in flight, one per thread.
-PART_CHUNKS = 64
+#: Points per part of a sweep run in parts, at most (rounded to whole chunks):
+#: memory beyond the output is the parts in flight, one per thread (about
+#: 10 MiB each in float64).
+PART_POINTS = 1 << 18
 
 
 def _sweep_in_parts(soil, wheel, gravity, axes, chunk, nodes, threads):
@@ -164,8 +165,10 @@ def _sweep_in_parts(soil, wheel, gravity, axes, chunk, nodes, threads):
     """
     sizes = tuple(int(a.shape[0]) for a in axes)
     total = int(np.prod(sizes))
-    per_thread = -(-total // threads)
-    count = min(PART_CHUNKS, -(-per_thread // chunk)) * chunk
+    # A multiple of `threads` parts (no thread idle at the end), each whole chunks
+    # and at most about PART_POINTS points.
+    rounds = -(-total // (threads * PART_POINTS))
+    count = -(-total // (threads * rounds * chunk)) * chunk
     starts = list(range(0, total - count, count)) + [total - count]
     dtype = jnp.result_type(*axes)
     outs = tuple(jnp.zeros((total,), jnp.int32 if k == "status" else dtype) for k in OUTPUTS)

@@ -54,10 +54,12 @@ def set_batch_threads(threads: int | None) -> int | None:
     """How many threads a large concrete batch of `wheel_forces`, `forces_at_sinkage`
     or `sweep` runs on.
 
-    A batch of at least ``threads * PARALLEL_MIN_PART_BLOCKS`` blocks (of
-    `CHUNK_STATES` states; a sweep's `chunk` points) runs in equal parts, each
-    a call of the same compiled kernel, `threads` at a time from a pool of
-    threads, on a CPU only. Each state's results are those of one call, to
+    A padded batch of at least ``2 * PARALLEL_MIN_PART_BLOCKS`` blocks (of
+    `CHUNK_STATES` states) runs in equal parts of at least
+    `PARALLEL_MIN_PART_BLOCKS` blocks, at most `threads` of them, each a call of
+    the same compiled kernel from a pool of threads, on a CPU only (a sweep:
+    from ``threads * PARALLEL_MIN_PART_BLOCKS`` chunks on, a multiple of
+    `threads` parts of at most `PART_POINTS` points). Each state's results are those of one call, to
     rounding where a part's shape compiles differently (tested: equal to
     1e-13 relative; a sweep's parts bitwise). Calls traced by a caller's
     `jit`, `grad` or `vmap` are never split. Each part counts as one call of
@@ -83,12 +85,13 @@ def batch_threads() -> int:
     """The threads a large batch runs on now (`set_batch_threads`); 1 unless the
     default device is a CPU (the parts' gain is XLA:CPU's, measured there only)."""
     device = jax.config.jax_default_device or jax.devices()[0]
-    if getattr(device, "platform", device) != "cpu":
-        return 1
+    if getattr(device, "platform", device) != "cpu" or jax.config.jax_disable_jit:
+        return 1  # not measured off CPUs; under disable_jit each part would run op by op
     return usable_cores() if _THREADS[0] is None else _THREADS[0]
 
 
 _LOCK = threading.Lock()
+_WORKER = threading.local()  # set while a pool thread runs a part
 
 
 def _pool(workers: int) -> ThreadPoolExecutor:
@@ -104,7 +107,8 @@ os.register_at_fork(after_in_child=_POOLS.clear)
 
 def in_threads(fn: Callable, items: Iterable, threads: int | None = None) -> Iterator:
     """fn(item) for each item, `threads` at a time (default `batch_threads()`),
-    results in order: for calls of compiled programs on parts of a batch.
+    results in order: for calls of compiled programs on parts of a batch. A
+    generator: nothing runs until it is iterated.
 
     Each call runs under the caller's JAX configuration (contexts such as
     `jax.enable_x64` are per thread: without this, the parts of an
@@ -113,11 +117,21 @@ def in_threads(fn: Callable, items: Iterable, threads: int | None = None) -> Ite
     them, so memory grows with the parts in flight, not with their number.
     """
     threads = batch_threads() if threads is None else int(threads)
+    if getattr(_WORKER, "active", False):
+        # Called from one of the pool's own threads (fn splitting a batch of its
+        # own): waiting there on the same pool could wait forever, so in order.
+        for item in items:
+            yield jax.block_until_ready(fn(item))
+        return
     x64, device = jax.config.jax_enable_x64, jax.config.jax_default_device
 
     def call(item):
-        with jax.enable_x64(x64), jax.default_device(device):
-            return jax.block_until_ready(fn(item))
+        _WORKER.active = True
+        try:
+            with jax.enable_x64(x64), jax.default_device(device):
+                return jax.block_until_ready(fn(item))
+        finally:
+            _WORKER.active = False
 
     pool, pending = _pool(threads), collections.deque()
     for item in items:

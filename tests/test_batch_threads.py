@@ -9,6 +9,9 @@ import terrajax as tj
 from contact_cases import FORCES, PAPER_WHEEL, REGOLITH
 from terrajax import _buckets, _sweep
 
+# Batches run in parts on CPUs only (`tj.batch_threads`).
+pytestmark = pytest.mark.skipif(jax.default_backend() != "cpu", reason="parts are CPU-only")
+
 
 @pytest.fixture
 def threads():
@@ -23,7 +26,7 @@ def _spy(monkeypatch, module, name):
     real = getattr(module, name)
 
     def spy(*args, **kwargs):
-        calls.append(name)
+        calls.append(args[-1] if name == "_run_in_parts" else name)  # parts, or the name
         return real(*args, **kwargs)
 
     monkeypatch.setattr(module, name, spy)
@@ -39,7 +42,7 @@ def test_large_batches_run_in_parts_with_the_same_results(threads, monkeypatch):
     thread): float32 inside an enable_x64(False) block, as one call there."""
     split = _spy(monkeypatch, _buckets, "_run_in_parts")
     rng = np.random.default_rng(12)
-    n = 4 * tj.CHUNK_STATES + 123
+    n = 8 * tj.CHUNK_STATES + 123  # 16 blocks padded: 2 parts of 8, 3 of 6 (18 padded)
     load, slip, beta = rng.uniform(10, 80, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
     soil = REGOLITH.replace(c=rng.uniform(500.0, 1500.0, n))
     load[n - 5] = 1e6  # beyond capacity, in the last part
@@ -49,7 +52,7 @@ def test_large_batches_run_in_parts_with_the_same_results(threads, monkeypatch):
     for k in (2, 3):
         threads(k)
         parts = tj.wheel_forces(soil, PAPER_WHEEL, load, slip, beta, throw=False)
-        assert len(split) == k - 1, k
+        assert split[-1] == k, split
         for f in FORCES + ("sinkage",):
             np.testing.assert_allclose(getattr(parts, f), getattr(one, f), rtol=1e-13)
         np.testing.assert_array_equal(parts.status, one.status)
@@ -105,3 +108,28 @@ def test_a_large_sweep_runs_in_parts_written_in_place(threads, monkeypatch):
     for k in ("drawbar_pull", "side_force", "torque", "sinkage", "status"):
         np.testing.assert_array_equal(getattr(parts, k), getattr(one, k), k)
         assert getattr(parts, k).shape == (37, 41, 3, 3)
+
+
+def test_parts_inside_parts_run_in_order(threads):
+    """`tj.in_threads` called from one of its own pool threads (a part that splits a
+    batch of its own) runs that inner work in order instead of waiting on the busy
+    pool: every inner batch completes, with the one-call results."""
+    threads(2)
+    n = 4 * tj.CHUNK_STATES
+    slip = np.linspace(-0.9, 0.9, n)
+
+    def batch(load):
+        return np.asarray(tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, 0.2).drawbar_pull)
+
+    import threading
+
+    outer = []
+    worker = threading.Thread(
+        target=lambda: outer.extend(tj.in_threads(batch, [30.0, 50.0, 70.0], 2)), daemon=True
+    )
+    worker.start()
+    worker.join(timeout=300)  # a deadlock fails here instead of hanging the suite
+    assert not worker.is_alive() and len(outer) == 3
+    threads(1)
+    for load, got in zip((30.0, 50.0, 70.0), outer, strict=True):
+        np.testing.assert_allclose(got, batch(load), rtol=1e-13)

@@ -8,6 +8,7 @@ vmapped lanes) equals single fits.
 from __future__ import annotations
 
 
+import jax
 import numpy as np
 import pytest
 
@@ -171,6 +172,7 @@ def test_batch_sequential_and_vmapped_equal_single_fits():
         assert a.iterations == one.iterations  # each log stops at its own convergence
 
 
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="threads are CPU-only")
 def test_a_batch_on_threads_equals_one_call(monkeypatch):
     """On one CPU device a batch of at least two logs per thread is fitted as equal
     groups, one compiled call per thread, the last group padded with copies of the
