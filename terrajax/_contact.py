@@ -65,14 +65,15 @@ __all__ = [
 DEFAULT_NODES = 8
 #: Nodes per panel of the reference-grade level (error <= 1e-10 of the load).
 REFERENCE_NODES = 24
-#: All four forces evaluate in one panel layout up to this many nodes per panel,
-#: rear and front panels apart above it (`_contact_integrals`). Measured for all
-#: four forces (4096 states, `tj.jit`, session 12): 0.91 against 1.22 us/state
-#: at 8 nodes, equal at 12, 2.41 against 2.00 at 24. Their tangents are faster
-#: apart at every node count (forward mode: a 20-log fit batch 1.15 s in one
-#: layout against 0.87 s apart), so `wheel_forces`' derivative rule takes
-#: `split_panels=True` (`terrajax._root_forces`).
-_SINGLE_LAYOUT_MAX_NODES = 12
+#: Rear and front panels are integrated apart, each sum fused with its node work
+#: (front nodes evaluate one sine, rear nodes two: their own angle and the
+#: equivalent angle of the stress law), and the two sums added. Measured against
+#: session 13's one (state, panel, node) layout, in which front nodes evaluated
+#: their sine twice (4096 states, one `jax.jit` call, the same hour): one F_z
+#: 0.77-0.81 against 0.87-1.04 us/state, all four forces 0.88-0.91 against
+#: 1.11-1.19. Tangents are faster with the two parts concatenated into one sum
+#: (`concatenate_panels=True`, a 20-log fit batch 0.69-0.84 against 0.93-0.94 s),
+#: which `wheel_forces`' derivative rule passes (`terrajax._root_forces`).
 #: Shear boundary-layer panel width, in e-folding widths of the shear factor.
 LAYER_WIDTHS = 6.0
 
@@ -133,7 +134,7 @@ def _contact_integrals(
     *,
     nodes: int = DEFAULT_NODES,
     normal_only: bool = False,
-    split_panels: bool | None = None,
+    concatenate_panels: bool = False,
 ):
     """The force integrals of SPEC §5 at a sinkage (elementwise, no validation).
 
@@ -152,10 +153,11 @@ def _contact_integrals(
         gravity: m/s^2.
         nodes: Gauss-Legendre nodes per panel (static).
         normal_only: compute F_z alone (the sinkage solve needs nothing else).
-        split_panels: evaluate all four forces on rear and front panels apart
-            (static; default: above `_SINGLE_LAYOUT_MAX_NODES`). The same sums
-            in another order (equal to rounding); their tangents are faster
-            this way, so `wheel_forces`' derivative rule passes True.
+        concatenate_panels: sum all four forces over the rear and front panels
+            concatenated into one (state, panel, node) array (static), not over
+            each part apart. The same sums in another order (equal to
+            rounding); their tangents are faster this way, so `wheel_forces`'
+            derivative rule passes True.
 
     Returns:
         dict with normal_force, and unless `normal_only` also drawbar_pull,
@@ -320,45 +322,27 @@ def _contact_integrals(
         out["side_force"] = jnp.sum(weight * lateral, axis=(-2, -1))
         return out
 
-    # One layout for all seven panels, each with its stress-law angle
-    # law_start - law_width * S(u) (front panels: the arc itself): without a
-    # rear/front concatenation XLA fuses the node work into the sums, although
-    # front nodes then evaluate their sine twice. That wins for F_z alone
-    # (18 % faster, session 6) and for all four forces at up to 12 nodes; at
-    # more nodes the duplicate sines cost more than the concatenation
-    # (`_SINGLE_LAYOUT_MAX_NODES`).
-    def panels(rear_part, front_part):
-        lead = jnp.broadcast_shapes(jnp.shape(rear_part)[:-2], jnp.shape(front_part)[:-2])
-        parts = (rear_part, front_part)
-        return jnp.concatenate(
-            [jnp.broadcast_to(x, lead + jnp.shape(x)[-2:]) for x in parts], axis=-2
-        )
-
     def node_sums():
-        split = nodes > _SINGLE_LAYOUT_MAX_NODES if split_panels is None else split_panels
-        if normal_only or not split:
-            u, wt = panels(u_r, u_f), panels(w_r, w_f)
-            arc = panels(start_r, start_f) - panels(width_r, width_f) * u
-            law = panels(eq_start, start_f) - panels(-eq_width, width_f) * u
-            sigma = stress(*sin_versine(law))
-            return panel_sums(arc, *sin_versine(arc), sigma, panels(width_r, width_f) * wt)
         arc_r = start_r - width_r * u_r
         sin_r, vers_r = sin_versine(arc_r)
         sigma_r = stress(*sin_versine(eq_start + eq_width * u_r))
         arc_f = start_f - width_f * u_f
         sin_f_, vers_f = sin_versine(arc_f)
         sigma_f = stress(sin_f_, vers_f)
-        both = [
-            jnp.concatenate([a, b], axis=-2)
-            for a, b in (
-                (arc_r, arc_f),
-                (sin_r, sin_f_),
-                (vers_r, vers_f),
-                (sigma_r, sigma_f),
-                (width_r * w_r, width_f * w_f),
+        rear = (arc_r, sin_r, vers_r, sigma_r, width_r * w_r)
+        front = (arc_f, sin_f_, vers_f, sigma_f, width_f * w_f)
+        if concatenate_panels and not normal_only:
+            lead = jnp.broadcast_shapes(*(jnp.shape(x)[:-2] for x in rear + front))
+            return panel_sums(
+                *(
+                    jnp.concatenate(
+                        [jnp.broadcast_to(x, lead + jnp.shape(x)[-2:]) for x in pair], axis=-2
+                    )
+                    for pair in zip(rear, front)
+                )
             )
-        ]
-        return panel_sums(*both)
+        sums_r, sums_f = panel_sums(*rear), panel_sums(*front)
+        return {k: sums_r[k] + sums_f[k] for k in sums_r}
 
     shape = jnp.shape(theta_f * start_f[..., 0, 0] * tan_beta * w)
     sums = {
@@ -390,5 +374,5 @@ def _contact_integrals(
 #: Traced once per signature: the jaxpr (and JAX's cached transforms of it) is
 #: reused by every solve, gradient and caller that evaluates the quadrature.
 contact_integrals = jax.jit(
-    _contact_integrals, static_argnames=("nodes", "normal_only", "split_panels")
+    _contact_integrals, static_argnames=("nodes", "normal_only", "concatenate_panels")
 )

@@ -59,8 +59,8 @@ def _forces_at_root_jvp(nodes, primals, tangents):
     # One linearisation of all the integrals at (p, h), applied to (dp, 0) and
     # (0, 1): reverse mode then transposes one linear map of the force
     # integrals, instead of the forces' and the F_z residual's separately. On
-    # rear and front panels apart (`split_panels`), whose tangents are faster:
-    # forces computed under jvp, grad or jacfwd (a fit's residuals) are the
+    # rear and front panels concatenated (`concatenate_panels`), whose tangents
+    # are faster: forces computed under jvp, grad or jacfwd (a fit's residuals) are the
     # same sums as a plain call's in another order, equal to rounding.
     # Rematerialising the integrals (`jax.checkpoint`, two `jvp`s) made the
     # reverse pass of a sweep's gradient 0.043 -> 0.030 s but forward mode
@@ -72,7 +72,7 @@ def _forces_at_root_jvp(nodes, primals, tangents):
     def at(params, h):
         soil_, wheel_, slip_, angle_, gravity_ = params
         return contact_integrals(
-            soil_, wheel_, h, slip_, angle_, gravity_, nodes=nodes, split_panels=True
+            soil_, wheel_, h, slip_, angle_, gravity_, nodes=nodes, concatenate_panels=True
         )
 
     params = (soil, wheel, slip, slip_angle, gravity)

@@ -75,16 +75,23 @@ def test_forces_at_sinkage_match_reference_float64(at_sinkage_cases, nodes, tol)
 
 @pytest.mark.parametrize("nodes", [tj.DEFAULT_NODES, 12, tj.REFERENCE_NODES])
 def test_the_two_panel_layouts_give_the_same_integrals(at_sinkage_cases, nodes):
-    """All four forces in one (panel, node) layout and on rear and front panels
-    apart (the derivatives' layout) are the same sums in another order: equal to
-    rounding, 1e-13 of each state's force scale."""
+    """All four forces summed over rear and front panels apart and over both
+    concatenated (the derivatives' layout) are the same sums in another order:
+    equal to rounding, 1e-13 of each state's force scale."""
     soils, slip, beta, radius, width, sinkage, theirs = at_sinkage_cases
     wheel = tj.Wheel(radius=radius, width=width)
-    one, apart = (
+    apart, one = (
         tj.kernels.contact_integrals(
-            stack(soils), wheel, sinkage, slip, beta, 9.80665, nodes=nodes, split_panels=split
+            stack(soils),
+            wheel,
+            sinkage,
+            slip,
+            beta,
+            9.80665,
+            nodes=nodes,
+            concatenate_panels=concatenated,
         )
-        for split in (False, True)
+        for concatenated in (False, True)
     )
     scale = np.asarray(theirs["scale"])
     for k in ("drawbar_pull", "side_force", "normal_force"):
