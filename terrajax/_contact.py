@@ -69,11 +69,12 @@ REFERENCE_NODES = 24
 #: (front nodes evaluate one sine, rear nodes two: their own angle and the
 #: equivalent angle of the stress law), and the two sums added. Measured against
 #: session 13's one (state, panel, node) layout, in which front nodes evaluated
-#: their sine twice (4096 states, one `jax.jit` call, the same hour): one F_z
-#: 0.77-0.81 against 0.87-1.04 us/state, all four forces 0.88-0.91 against
-#: 1.11-1.19. Tangents are faster with the two parts concatenated into one sum
-#: (`concatenate_panels=True`, a 20-log fit batch 0.69-0.84 against 0.93-0.94 s),
-#: which `wheel_forces`' derivative rule passes (`terrajax._root_forces`).
+#: their sine twice (4096 states, one `tj.jit` call, the same hour): one F_z
+#: 0.42 against 0.50-0.64 us/state, all four forces 0.80-0.84 against 0.88-0.91,
+#: `tj.wheel_forces` on 131 072 states 1.85-1.91 against 2.19-2.52. Tangents are
+#: faster with the two parts concatenated into one sum (`concatenate_panels=True`,
+#: a 20-log fit batch 0.69-0.84 against 0.93-0.94 s), which `wheel_forces`'
+#: derivative rule passes (`terrajax._root_forces`).
 #: Shear boundary-layer panel width, in e-folding widths of the shear factor.
 LAYER_WIDTHS = 6.0
 
