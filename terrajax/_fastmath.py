@@ -3,16 +3,18 @@
 XLA:CPU's float64 `sin`/`cos` cost about 14 ns per element and `log` about
 8 ns, against about 0.1 ns for a fused multiply-add. Every angle in the
 contact patch is bounded (|theta| < pi/2, offsets from theta_f in [0, pi]),
-so the trigonometric functions need no range reduction and a Taylor
+so the trigonometric functions need no range reduction and a minimax
 polynomial in Horner form suffices; the logarithm is split into exponent and
-mantissa with integer bit operations, and the mantissa's log is an odd series
-in z = (m - 1)/(m + 1), |z| <= 0.172.
+mantissa with integer bit operations, and the mantissa's log is an odd
+polynomial in z = (m - 1)/(m + 1), |z| <= 0.172.
 
-The term counts are chosen per dtype (static). float32: truncation below
-the dtype's epsilon on the whole stated range. float64: at the accuracy the
-model's two levels use, not to the last digit (errors of 1e-14 to 6e-12 at
-the ends of the ranges, stated below, against the 1e-10 of the reference
-grade); each term is ~1 % of the kernel's time.
+The polynomials are chosen per dtype (static). float32: error below the
+dtype's epsilon on the whole stated range. float64: at the accuracy the
+model's two levels use, not to the last digit (absolute errors of 1e-14 to
+8e-13, stated below, against the 1e-10 of the reference grade). Minimax
+coefficients in place of Taylor's need three terms fewer for the sine and
+cosine and two for the log at equal or better accuracy: one F_z 6 % faster,
+all four forces 6 % (one core, best of 200 calls of 4096 states).
 """
 
 from __future__ import annotations
@@ -37,16 +39,49 @@ def _horner(x2, coeffs):
     return acc
 
 
-# Taylor coefficients of sin(x)/x and cos(x) in powers of x^2. float64 keeps
-# terms to x^15 (sin) and x^16 (cos): truncation error below 4.7e-16 on
-# |x| <= 0.9 (rounding), 3.6e-14 on |x| <= 1.16 (the half angles sin_versine
-# takes in the contract's envelope, h/r <= 0.6) and 6.1e-12 at |x| = pi/2, far
-# below the 1e-10 of the reference grade. Two terms more each (exact to rounding
-# on the whole range) cost 8 % of `wheel_forces`' time, measured. float32 keeps
-# terms to x^13 and x^14, error < 6e-8 at pi/2.
-_SIN = [(-1) ** k / math.factorial(2 * k + 1) for k in range(10)]
-_COS = [(-1) ** k / math.factorial(2 * k) for k in range(11)]
-_TERMS = {True: (8, 9), False: (7, 8)}
+# Minimax polynomials in t = x^2 for sin(x)/x and cos(x) on |x| <= pi/2 (Lawson's
+# iteratively reweighted least squares at 40 digits, rounded to doubles:
+# `scripts/fastmath_coefficients.py`). float64: 7 terms each, absolute error
+# 5.0e-14 (sin x / x) and 7.5e-13 (cos x) on the whole range, where the Taylor
+# series needs 8 and 9 terms for 4e-14 at |x| = 1.16 and leaves 6e-12 at pi/2.
+# float32: 5 and 6 terms, 4.3e-9 and 2.2e-10, below its epsilon.
+_SIN = {
+    True: (
+        0.9999999999999499,
+        -0.1666666666646738,
+        0.008333333320390934,
+        -0.00019841266688689973,
+        2.755695334358506e-06,
+        -2.503028360350289e-08,
+        1.5411426859333744e-10,
+    ),
+    False: (
+        0.9999999957354482,
+        -0.16666657992986322,
+        0.008333051073881183,
+        -0.00019809075573503976,
+        2.6052249167051137e-06,
+    ),
+}
+_COS = {
+    True: (
+        0.9999999999992525,
+        -0.4999999999702466,
+        0.04166666647340146,
+        -0.001388888418018109,
+        2.4801040656424857e-05,
+        -2.752469651329583e-07,
+        1.9907856848667623e-09,
+    ),
+    False: (
+        0.9999999997808176,
+        -0.4999999935857934,
+        0.041666636259901024,
+        -0.001388836141157753,
+        2.4760161581382653e-05,
+        -2.6051495208646175e-07,
+    ),
+}
 
 
 @jax.custom_jvp
@@ -57,12 +92,12 @@ def sin_cos_bounded(x):
         x: Angle, rad, with |x| <= pi/2 (larger |x| loses accuracy quickly).
 
     Returns:
-        (sin x, cos x): float64 to a few ulp on |x| <= 0.9, within 4e-14 on
-        |x| <= 1.16 and 6.1e-12 at pi/2; float32 to a few ulp.
+        (sin x, cos x): float64 within 5e-14 |x| (sin) and 7.5e-13 (cos)
+        absolute on the whole range; float32 to a few ulp.
     """
-    ns, nc = _TERMS[_is64(x)]
+    is64 = _is64(x)
     x2 = x * x
-    return x * _horner(x2, _SIN[:ns]), _horner(x2, _COS[:nc])
+    return x * _horner(x2, _SIN[is64]), _horner(x2, _COS[is64])
 
 
 @sin_cos_bounded.defjvp
@@ -98,11 +133,26 @@ def _sin_versine_jvp(primals, tangents):
     return (sin_d, vers), ((1.0 - vers) * dd, sin_d * dd)
 
 
-# log(m) = 2 atanh(z) = 2 (z + z^3/3 + z^5/5 + ...), z = (m-1)/(m+1) with m in
-# [1/sqrt2, sqrt2] so |z| <= 0.1716: float64 keeps 8 terms (truncation error
-# 1.1e-14 absolute at the ends, against 2e-16 with 10), float32 5 terms (error 3e-9).
-_ATANH = [1.0 / (2 * k + 1) for k in range(10)]
-_LOG_TERMS = {True: 8, False: 5}
+# log(m) = 2 atanh(z), z = (m-1)/(m+1) with m in [1/sqrt2, sqrt2] so |z| <= 0.1716:
+# 2 atanh(z)/z as a minimax polynomial in z^2 on that range (as _SIN). float64:
+# 6 terms, absolute error of log m 9e-15 (the atanh series: 8 terms, 1.1e-14);
+# float32: 4 terms, 2.4e-10.
+_ATANH = {
+    True: (
+        1.9999999999999465,
+        0.6666666667969444,
+        0.39999994860217974,
+        0.2857216916831366,
+        0.22174132162770763,
+        0.1960969990474847,
+    ),
+    False: (
+        1.9999999986151018,
+        0.6666681636002165,
+        0.39974757185601384,
+        0.29926514534457116,
+    ),
+}
 _LN2 = math.log(2.0)
 
 
@@ -146,7 +196,7 @@ def fast_log(x):
     m = jnp.where(big, 0.5 * m, m)
     e = jnp.where(big, e + 1.0, e)
     z = (m - 1.0) * _reciprocal_of_m_plus_1(m, is64)
-    return e * _LN2 + 2.0 * z * _horner(z * z, _ATANH[: _LOG_TERMS[is64]])
+    return e * _LN2 + z * _horner(z * z, _ATANH[is64])
 
 
 @fast_log.defjvp

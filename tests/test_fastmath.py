@@ -20,9 +20,11 @@ EPS64 = np.finfo(np.float64).eps
 EPS32 = np.finfo(np.float32).eps
 
 
-#: float64 (stated in terrajax/_fastmath.py): a few ulp on |x| <= 0.9; the
-#: Taylor truncation x^17/17! beyond, 3.6e-14 at 1.16 and 6.1e-12 at pi/2.
-SIN_COS_BOUNDS_64 = ((0.9, 4 * EPS64), (1.16, 4e-14), (np.pi / 2, 6.2e-12))
+#: float64 (stated in terrajax/_fastmath.py): the minimax polynomials' errors,
+#: 5.0e-14 |x| for sin and 7.5e-13 for cos on the whole range, plus rounding.
+SIN_COS_BOUNDS_64 = ((np.pi / 2, 7.6e-13),)
+#: The sine relative: sin x = x p(x^2), so 5.0e-14 |x| / |sin x| <= 5.0e-14 pi/2.
+SIN_RTOL_64 = 5.0e-14 * np.pi / 2 + 4 * EPS64
 
 
 @pytest.mark.parametrize("dtype, eps", [(jnp.float64, EPS64), (jnp.float32, EPS32)])
@@ -37,19 +39,19 @@ def test_sin_cos_on_the_bounded_range(dtype, eps):
     bounds = SIN_COS_BOUNDS_64 if dtype == jnp.float64 else ((np.pi / 2, 4 * eps),)
     for edge, bound in bounds:
         assert err[np.abs(xr) <= edge].max() <= bound, (edge, err[np.abs(xr) <= edge].max())
+    if dtype == jnp.float64:
+        np.testing.assert_allclose(s, np.sin(xr), rtol=SIN_RTOL_64, atol=1e-300)
 
 
 def test_sin_versine_keeps_relative_accuracy_near_zero():
     d = np.concatenate([np.linspace(-np.pi, np.pi, 20001), np.geomspace(1e-12, 1e-2, 200)])
     sin_d, vers = jax.jit(sin_versine)(jnp.asarray(d))
     exact = 2.0 * np.sin(0.5 * d) ** 2
-    # To rounding where the half angle is within 0.9 (and so wherever the versine
-    # is small); the half angle's truncation (x 4) on the rest of [-pi, pi].
-    near = np.abs(d) <= 1.8
-    np.testing.assert_allclose(sin_d[near], np.sin(d[near]), rtol=0, atol=8 * EPS64)
-    np.testing.assert_allclose(vers[near], exact[near], rtol=16 * EPS64, atol=1e-300)
-    np.testing.assert_allclose(sin_d, np.sin(d), rtol=0, atol=4 * 6.2e-12)
-    np.testing.assert_allclose(vers, exact, rtol=0, atol=4 * 6.2e-12)
+    # vers = 2 sin^2(d/2) keeps the half angle's relative accuracy (twice it)
+    # however small the versine; sin d = 2 sin(d/2) cos(d/2) the absolute
+    # errors of both factors.
+    np.testing.assert_allclose(vers, exact, rtol=2 * SIN_RTOL_64 + 4 * EPS64, atol=1e-300)
+    np.testing.assert_allclose(sin_d, np.sin(d), rtol=0, atol=2 * (7.6e-13 + 8e-14))
 
 
 @pytest.mark.parametrize("dtype, eps", [(jnp.float64, EPS64), (jnp.float32, EPS32)])
@@ -65,21 +67,23 @@ def test_fast_log_over_the_normal_range(dtype, eps):
     ours = np.asarray(jax.jit(fast_log)(jnp.asarray(x)), np.float64)
     exact = np.log(x.astype(np.float64))
     # Absolute error relative to max(|log x|, 1): near x = 1 the log is small.
-    # float64 keeps 8 series terms: truncation 1.1e-14 at the mantissa's ends.
+    # float64: the 6-term minimax polynomial's 9e-15, plus rounding.
     err = np.abs(ours - exact) / np.maximum(np.abs(exact), 1.0)
     bound = 1.2e-14 if dtype == jnp.float64 else 4 * eps
     assert err.max() <= bound, (err.max(), x[err.argmax()])
 
 
 def test_derivatives_are_the_exact_ones():
-    # The derivatives are the function values themselves (cos, -sin), so they
-    # carry the values' stated accuracy: x within 0.9 here, to rounding.
-    x = jnp.linspace(-0.9, 0.9, 31)
+    # The derivatives are the function values themselves (cos, -sin; sin d for
+    # the versine), so they carry the values' stated accuracy.
+    x = jnp.linspace(-np.pi / 2, np.pi / 2, 31)
+    s, c = sin_cos_bounded(x)
     ds = jax.vmap(jax.grad(lambda t: sin_cos_bounded(t)[0]))(x)
     dc = jax.vmap(jax.grad(lambda t: sin_cos_bounded(t)[1]))(x)
-    np.testing.assert_allclose(ds, np.cos(x), rtol=0, atol=4 * EPS64)
-    np.testing.assert_allclose(dc, -np.sin(x), rtol=0, atol=4 * EPS64)
+    np.testing.assert_array_equal(ds, c)
+    np.testing.assert_array_equal(dc, -s)
+    np.testing.assert_allclose(ds, np.cos(x), rtol=0, atol=SIN_COS_BOUNDS_64[-1][1])
     dv = jax.vmap(jax.grad(lambda t: sin_versine(t)[1]))(2 * x)
-    np.testing.assert_allclose(dv, np.sin(2 * x), rtol=0, atol=8 * EPS64)
+    np.testing.assert_array_equal(dv, sin_versine(2 * x)[0])
     y = jnp.geomspace(1e-3, 1e3, 31)
     np.testing.assert_allclose(jax.vmap(jax.grad(fast_log))(y), 1 / y, rtol=2 * EPS64)
