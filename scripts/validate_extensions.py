@@ -163,6 +163,31 @@ def run_joint(label: str, logs, free) -> dict:
     return row
 
 
+def _held_out_high_slip(grouser: fitting.WheelLog, slip_max: float = 0.85) -> dict:
+    """The grouser fit of the extensions without the s = 0.9 rows, and its prediction of them.
+
+    Measured drawbar pull of the grouser wheel rises by 0.08-0.10 W from s = 0.8
+    to 0.9 at every slip angle (the smooth wheel: 0.01-0.03 W), a shape the
+    Janosi law, concave in s, does not follow.
+    """
+    free = fitting.default_free(grouser.slip, [0.005]) + ("n1", "front_bulldozing")
+    row = run_case(
+        f"grouser wheel, driving, s <= {slip_max}, grouser model + front bulldozing + n1, "
+        "rows equal",
+        fitting.select(grouser, slip_max=slip_max),
+        free=free,
+        rel_floor=EQUAL_ROWS,
+    )
+    held = fitting.select(grouser, slip_min=slip_max)
+    row["held_out_rms"] = _breakdown(_errors(tj.Soil(**row["soil"]), held), held)
+    print(
+        f"   predicting the {held.slip.size} held-out rows (s > {slip_max}): "
+        f"RMS {row['held_out_rms']['all']:.1f} % of load",
+        flush=True,
+    )
+    return row
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", help="write every case (fitted soil, RMS breakdown) here")
@@ -269,6 +294,8 @@ def main(argv=None) -> int:
                     + ("n1", "front_bulldozing"),
                 )
             )
+        # 1c. What the 4 % target asks of the model: the s = 0.9 rows held out.
+        rows.append(_held_out_high_slip(grouser))
     if args.part in ("all", "smooth"):
         # 2. Smooth wheel, all slips -1..0.9, beta <= 30 deg, fitted to all rows.
         smooth = _log("smooth", -1.0)
