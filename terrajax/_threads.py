@@ -30,6 +30,7 @@ __all__ = [
     "set_batch_threads",
     "batch_threads",
     "usable_cores",
+    "cgroup_cpu_quota",
     "in_threads",
 ]
 
@@ -42,12 +43,71 @@ _THREADS: list[int | None] = [None]
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 
 
-def usable_cores() -> int:
-    """Cores this process may run on (its CPU affinity: `taskset` counts)."""
+def usable_cores(cgroup_root: str = "/sys/fs/cgroup") -> int:
+    """Cores this process may use: its CPU affinity (`taskset` counts), capped by
+    a cgroup CPU quota (a container's `--cpus`), rounded down, at least 1.
+
+    Args:
+        cgroup_root: Where the cgroup file systems are mounted (tests point it
+            at a fake tree).
+    """
     try:
-        return len(os.sched_getaffinity(0))
+        cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
-        return os.cpu_count() or 1
+        cores = os.cpu_count() or 1
+    quota = cgroup_cpu_quota(cgroup_root)
+    if quota is not None:
+        cores = min(cores, max(1, int(quota)))
+    return cores
+
+
+def _read(path: str) -> str | None:
+    try:
+        with open(path) as f:
+            return f.read().strip()
+    except OSError:
+        return None
+
+
+def cgroup_cpu_quota(cgroup_root: str = "/sys/fs/cgroup") -> float | None:
+    """CPUs' worth of time a cgroup quota allows this process, or None (no quota).
+
+    cgroup v2: ``cpu.max`` ("quota period", or "max period" for none) of the
+    process's own cgroup (from ``/proc/self/cgroup``) or of the root seen
+    from a container's namespace; cgroup v1: ``cpu.cfs_quota_us`` /
+    ``cpu.cfs_period_us`` (quota -1 for none) of the ``cpu`` controller.
+    """
+    own = {}
+    for line in (_read("/proc/self/cgroup") or "").splitlines():
+        parts = line.split(":", 2)
+        if len(parts) == 3:
+            for controller in parts[1].split(",") or [""]:
+                own[controller] = parts[2]
+    v2 = own.get("", "/")
+    for base in (cgroup_root + v2.rstrip("/"), cgroup_root):
+        text = _read(os.path.join(base, "cpu.max"))
+        if text:
+            quota, _, period = text.partition(" ")
+            if quota == "max":
+                return None
+            try:
+                return float(quota) / float(period or 100000)
+            except ValueError:
+                return None
+    v1 = own.get("cpu", "/").rstrip("/")
+    for mount in ("cpu", "cpu,cpuacct", "cpuacct,cpu"):
+        for base in (os.path.join(cgroup_root, mount) + v1, os.path.join(cgroup_root, mount)):
+            quota, period = (
+                _read(os.path.join(base, name))
+                for name in ("cpu.cfs_quota_us", "cpu.cfs_period_us")
+            )
+            if quota is not None and period is not None:
+                try:
+                    q, t = float(quota), float(period)
+                except ValueError:
+                    return None
+                return q / t if q > 0 and t > 0 else None
+    return None
 
 
 def set_batch_threads(threads: int | None) -> int | None:

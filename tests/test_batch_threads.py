@@ -7,7 +7,7 @@ import pytest
 
 import terrajax as tj
 from contact_cases import FORCES, PAPER_WHEEL, REGOLITH
-from terrajax import _buckets, _sweep
+from terrajax import _buckets, _sweep, _threads
 
 # Batches run in parts on CPUs only (`tj.batch_threads`).
 pytestmark = pytest.mark.skipif(jax.default_backend() != "cpu", reason="parts are CPU-only")
@@ -133,3 +133,23 @@ def test_parts_inside_parts_run_in_order(threads):
     threads(1)
     for load, got in zip((30.0, 50.0, 70.0), outer, strict=True):
         np.testing.assert_allclose(got, batch(load), rtol=1e-13)
+
+
+@pytest.mark.parametrize(
+    "files, quota",
+    [
+        ({"cpu.max": "150000 100000"}, 1.5),  # cgroup v2, a container's --cpus=1.5
+        ({"cpu.max": "max 100000"}, None),
+        ({"cpu/cpu.cfs_quota_us": "300000", "cpu/cpu.cfs_period_us": "100000"}, 3.0),  # v1
+        ({"cpu,cpuacct/cpu.cfs_quota_us": "-1", "cpu,cpuacct/cpu.cfs_period_us": "100000"}, None),
+        ({}, None),
+    ],
+)
+def test_usable_cores_follow_a_cgroup_quota(tmp_path, files, quota):
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text + "\n")
+    assert _threads.cgroup_cpu_quota(str(tmp_path)) == quota
+    affinity = _threads.usable_cores(str(tmp_path / "none"))
+    expected = affinity if quota is None else min(affinity, max(1, int(quota)))
+    assert _threads.usable_cores(str(tmp_path)) == expected

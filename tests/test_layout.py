@@ -40,6 +40,7 @@ WHITE_BOX = {
     "on a two-minimum objective",
     ("tests/test_batch_threads.py", "terrajax._buckets"): "that a batch ran in parts",
     ("tests/test_batch_threads.py", "terrajax._sweep"): "that a sweep ran in parts",
+    ("tests/test_batch_threads.py", "terrajax._threads"): "the cgroup quota on a fake tree",
     ("tests/test_fit.py", "fitting._synth"): "shrinks the piece size to test pieces",
     ("tests/test_fastmath.py", "terrajax._fastmath"): "each per-node function against "
     "libm on its stated range (internal: the kernel's building blocks)",
