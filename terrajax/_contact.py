@@ -65,16 +65,17 @@ __all__ = [
 DEFAULT_NODES = 8
 #: Nodes per panel of the reference-grade level (error <= 1e-10 of the load).
 REFERENCE_NODES = 24
-#: Rear and front panels are integrated apart, each sum fused with its node work
-#: (front nodes evaluate one sine, rear nodes two: their own angle and the
-#: equivalent angle of the stress law), and the two sums added. Measured against
-#: session 13's one (state, panel, node) layout, in which front nodes evaluated
-#: their sine twice (4096 states, one `tj.jit` call, the same hour): one F_z
-#: 0.42 against 0.50-0.64 us/state, all four forces 0.80-0.84 against 0.88-0.91,
-#: `tj.wheel_forces` on 131 072 states 1.85-1.91 against 2.19-2.52. Tangents are
-#: faster with the two parts concatenated into one sum (`concatenate_panels=True`,
-#: a 20-log fit batch 0.69-0.84 against 0.93-0.94 s), which `wheel_forces`'
-#: derivative rule passes (`terrajax._root_forces`).
+# Rear and front panels are integrated apart, each sum fused with its node work
+# (front nodes evaluate one sine, rear nodes two: their own angle and the
+# equivalent angle of the stress law), and the two sums added. Measured against
+# session 13's one (state, panel, node) layout, in which front nodes evaluated
+# their sine twice (4096 states, one `tj.jit` call, the same hour): one F_z
+# 0.42 against 0.50-0.64 us/state, all four forces 0.80-0.84 against 0.88-0.91,
+# `tj.wheel_forces` on 131 072 states 1.85-1.91 against 2.19-2.52. Tangents are
+# faster with the two parts concatenated into one sum (`concatenate_panels=True`,
+# a 20-log fit batch 0.69-0.84 against 0.93-0.94 s), which `wheel_forces`'
+# derivative rule passes (`terrajax._root_forces`).
+
 #: Shear boundary-layer panel width, in e-folding widths of the shear factor.
 LAYER_WIDTHS = 6.0
 
@@ -154,7 +155,7 @@ def _contact_integrals(
         gravity: m/s^2.
         nodes: Gauss-Legendre nodes per panel (static).
         normal_only: compute F_z alone (the sinkage solve needs nothing else).
-        concatenate_panels: sum all four forces over the rear and front panels
+        concatenate_panels: sum the forces over the rear and front panels
             concatenated into one (state, panel, node) array (static), not over
             each part apart. The same sums in another order (equal to
             rounding); their tangents are faster this way, so `wheel_forces`'
@@ -332,7 +333,7 @@ def _contact_integrals(
         sigma_f = stress(sin_f_, vers_f)
         rear = (arc_r, sin_r, vers_r, sigma_r, width_r * w_r)
         front = (arc_f, sin_f_, vers_f, sigma_f, width_f * w_f)
-        if concatenate_panels and not normal_only:
+        if concatenate_panels:
             lead = jnp.broadcast_shapes(*(jnp.shape(x)[:-2] for x in rear + front))
             return panel_sums(
                 *(

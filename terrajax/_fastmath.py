@@ -12,9 +12,13 @@ The polynomials are chosen per dtype (static). float32: error below the
 dtype's epsilon on the whole stated range. float64: at the accuracy the
 model's two levels use, not to the last digit (absolute errors of 1e-14 to
 8e-13, stated below, against the 1e-10 of the reference grade). Minimax
-coefficients in place of Taylor's need three terms fewer for the sine and
-cosine and two for the log at equal or better accuracy: one F_z 6 % faster,
-all four forces 6 % (one core, best of 200 calls of 4096 states).
+coefficients in place of Taylor's (session 14) take one term fewer for the
+sine, two for the cosine and two for the log: one F_z 6 % faster, all four
+forces 6 % (one core, best of 200 calls of 4096 states). Their errors are
+uniform: at |x| = pi/2 far smaller than Taylor's (6e-12), on the half
+angles of the envelope (|x| <= 1.16) larger (sin 5e-14 against 3.5e-14,
+cos 7.5e-13 against 2e-15); the reference grade's error against SciPy moved
+from 1.6e-13 to 3.1e-13 of the load.
 """
 
 from __future__ import annotations
@@ -42,9 +46,9 @@ def _horner(x2, coeffs):
 # Minimax polynomials in t = x^2 for sin(x)/x and cos(x) on |x| <= pi/2 (Lawson's
 # iteratively reweighted least squares at 40 digits, rounded to doubles:
 # `scripts/fastmath_coefficients.py`). float64: 7 terms each, absolute error
-# 5.0e-14 (sin x / x) and 7.5e-13 (cos x) on the whole range, where the Taylor
-# series needs 8 and 9 terms for 4e-14 at |x| = 1.16 and leaves 6e-12 at pi/2.
-# float32: 5 and 6 terms, 4.3e-9 and 2.2e-10, below its epsilon.
+# 5.0e-14 (sin x / x) and 7.5e-13 (cos x) on the whole range (the Taylor series,
+# 8 and 9 terms: 3.5e-14 and 2e-15 at |x| <= 1.16, 6e-12 at pi/2). float32: 5
+# and 6 terms, 4.3e-9 and 2.2e-10, below its epsilon.
 _SIN = {
     True: (
         0.9999999999999499,
@@ -114,7 +118,7 @@ def sin_versine(d):
     """(sin d, 1 - cos d) for d in [-pi, pi], without cancellation.
 
     Uses the half angle e = d/2: sin d = 2 sin e cos e, 1 - cos d = 2 sin^2 e,
-    so the versine keeps full relative accuracy as d -> 0.
+    so the versine keeps its relative accuracy (float64: 1.6e-13) as d -> 0.
 
     Args:
         d: Angle, rad, |d| <= pi.

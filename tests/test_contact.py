@@ -98,6 +98,22 @@ def test_the_two_panel_layouts_give_the_same_integrals(at_sinkage_cases, nodes):
         assert np.max(np.abs(np.asarray(one[k]) - np.asarray(apart[k])) / scale) <= 1e-13, k
     torque = np.abs(np.asarray(one["torque"]) - np.asarray(apart["torque"]))
     assert np.max(torque / (scale * np.asarray(radius))) <= 1e-13
+    normal = [
+        tj.kernels.contact_integrals(
+            stack(soils),
+            wheel,
+            sinkage,
+            slip,
+            beta,
+            9.80665,
+            nodes=nodes,
+            normal_only=True,
+            concatenate_panels=concatenated,
+        )["normal_force"]
+        for concatenated in (False, True)
+    ]
+    for n in normal:  # F_z alone, either layout: the same sums again
+        assert np.max(np.abs(np.asarray(n) - np.asarray(apart["normal_force"])) / scale) <= 1e-13
 
 
 def test_forces_at_sinkage_float32(at_sinkage_cases):
