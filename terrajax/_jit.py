@@ -13,8 +13,16 @@ absorb them (4 remain). Measured on 16 384 benchmark states of
 one process): 19.5 -> 17.8 us of CPU time per state, results equal to
 3e-15 of the load, and the compile no slower.
 
-The option exists from jaxlib 0.10 on (it is an experimental flag); with
-other versions the entry points compile with XLA's defaults.
+Vector width. XLA:CPU prefers 256-bit vectors by default (wider ones can
+lower the clock on some CPUs); `xla_cpu_prefer_vector_width=512` lets LLVM
+use AVX-512 where the CPU has it (elsewhere it is the widest available). The
+kernel is arithmetic-bound, so on this AVX-512 machine (session 14, one
+core, best of 100 calls of 4096 states): one F_z 689 -> 573 ns/state,
+`wheel_forces` 2719 -> 2361; `tj.wheel_forces` on 131 072 states, both
+cores, 1.81-1.83 -> 1.49-1.52 us/state; results equal to 1e-13 of the load.
+
+The options exist from jaxlib 0.10 on (the YNN one is an experimental flag);
+with other versions the entry points compile with XLA's defaults.
 
 Latency-bound entry points. The slope-limit and operating-point solvers run
 on a few states per call, so a first call is almost all compilation
@@ -64,7 +72,9 @@ def _compiler_options() -> dict[str, str]:
     except (AttributeError, ValueError):
         return {}
     # The versions this was measured with; a later one may rename the flag.
-    return {"xla_cpu_experimental_ynn_fusion_type": ""} if (major, minor) == (0, 10) else {}
+    if (major, minor) != (0, 10):
+        return {}
+    return {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_prefer_vector_width": "512"}
 
 
 #: XLA compile options of every terrajax entry point (see the module docstring).
