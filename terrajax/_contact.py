@@ -120,10 +120,10 @@ def stress_exponent(soil: Soil, slip):
     return soil.n + soil.n1 * abs_slip + soil.n1_skid * (0.5 * (abs_slip - slip))
 
 
-def _safe_log(x, floor):
+def _safe_log(x, floor, reference_grade):
     """log(x) for x > 0 with a finite value and zero gradient elsewhere."""
     positive = x > floor
-    return positive, fast_log(jnp.where(positive, x, 1.0))
+    return positive, fast_log(jnp.where(positive, x, 1.0), reference_grade)
 
 
 def _contact_integrals(
@@ -166,6 +166,8 @@ def _contact_integrals(
         side_force, torque, theta_f, theta_r, theta_m.
     """
     r, b = wheel.radius, wheel.width
+    # The per-node polynomials' accuracy follows the level (`terrajax._fastmath`).
+    grade = nodes >= REFERENCE_NODES
     theta_f, theta_r, theta_m = contact_angles(soil, wheel, sinkage, slip)
     ratio = sinkage / r
     cos_f = 1.0 - ratio
@@ -188,7 +190,7 @@ def _contact_integrals(
     # locked. j_x of the rear zone is measured from theta_t.
     span = theta_f - theta_m
     c_t = jnp.where(driving, 0.0, soil.skid_transition * slip * slip) * span
-    sin_t, vers_t = sin_versine(c_t)
+    sin_t, vers_t = sin_versine(c_t, grade)
     chord_t = sin_f * vers_t + cos_f * sin_t  # sin(theta_f) - sin(theta_t)
     cos_t0 = cos_f + sin_f * sin_t - cos_f * vers_t  # cos(theta_t)
     # Near theta_t (theta_f without skid reversal), |j_x| ~ r (theta_t - theta)
@@ -296,7 +298,7 @@ def _contact_integrals(
 
     def stress(sin_d, vers):
         """sigma where theta_f - theta_e has sine `sin_d` and versine `vers`."""
-        positive, log_depth = _safe_log(rn * (sf * sin_d - cf * vers), floor)
+        positive, log_depth = _safe_log(rn * (sf * sin_d - cf * vers), floor, grade)
         return jnp.where(positive, jnp.exp(log_modulus + n_exp * log_depth), 0.0)
 
     def panel_sums(arc, sin_d, vers, sigma, weight):
@@ -326,10 +328,10 @@ def _contact_integrals(
 
     def node_sums():
         arc_r = start_r - width_r * u_r
-        sin_r, vers_r = sin_versine(arc_r)
-        sigma_r = stress(*sin_versine(eq_start + eq_width * u_r))
+        sin_r, vers_r = sin_versine(arc_r, grade)
+        sigma_r = stress(*sin_versine(eq_start + eq_width * u_r, grade))
         arc_f = start_f - width_f * u_f
-        sin_f_, vers_f = sin_versine(arc_f)
+        sin_f_, vers_f = sin_versine(arc_f, grade)
         sigma_f = stress(sin_f_, vers_f)
         rear = (arc_r, sin_r, vers_r, sigma_r, width_r * w_r)
         front = (arc_f, sin_f_, vers_f, sigma_f, width_f * w_f)

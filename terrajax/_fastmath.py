@@ -8,10 +8,17 @@ polynomial in Horner form suffices; the logarithm is split into exponent and
 mantissa with integer bit operations, and the mantissa's log is an odd
 polynomial in z = (m - 1)/(m + 1), |z| <= 0.172.
 
-The polynomials are chosen per dtype (static). float32: error below the
-dtype's epsilon on the whole stated range. float64: at the accuracy the
-model's two levels use, not to the last digit (absolute errors of 1e-14 to
-8e-13, stated below, against the 1e-10 of the reference grade). Minimax
+The polynomials are chosen per dtype and accuracy level (static). float32:
+error below the dtype's epsilon on the whole stated range. float64: at the
+accuracy each of the model's two levels uses, not to the last digit. The
+reference grade (`reference_grade=True`, the default here; the kernel passes
+it for nodes >= `REFERENCE_NODES`): absolute errors of 1e-14 to 8e-13, stated
+below, against its 1e-10 of the load. The default level: sin and cos with 6
+terms each, the log with 4 and one reciprocal step (errors 1.7e-11, 2.2e-10
+and 5.4e-9, stated below): they move the forces by at most 2.1e-9 of the load
+against its 1e-7 (3000 random states of the contract's envelope, 24 nodes per
+panel, against the reference polynomials), and made one F_z 10 % and all four
+forces 8 % faster (one core, best of 100 calls of 4096 states, session 15). Minimax
 coefficients in place of Taylor's (session 14) take one term fewer for the
 sine, two for the cosine and two for the log: one F_z 6 % faster, all four
 forces 6 % (one core, best of 200 calls of 4096 states). Their errors are
@@ -23,6 +30,7 @@ from 1.6e-13 to 3.1e-13 of the load.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -32,8 +40,11 @@ import numpy as np
 __all__ = ["sin_cos_bounded", "sin_versine", "fast_log"]
 
 
-def _is64(x) -> bool:
-    return jnp.result_type(x) == jnp.float64
+def _grade(x, reference_grade: bool) -> str:
+    """The polynomial set: "float32", or float64's "reference" or "default"."""
+    if jnp.result_type(x) != jnp.float64:
+        return "float32"
+    return "reference" if reference_grade else "default"
 
 
 def _horner(x2, coeffs):
@@ -50,7 +61,7 @@ def _horner(x2, coeffs):
 # 8 and 9 terms: 3.5e-14 and 2e-15 at |x| <= 1.16, 6e-12 at pi/2). float32: 5
 # and 6 terms, 4.3e-9 and 2.2e-10, below its epsilon.
 _SIN = {
-    True: (
+    "reference": (
         0.9999999999999499,
         -0.1666666666646738,
         0.008333333320390934,
@@ -59,16 +70,25 @@ _SIN = {
         -2.503028360350289e-08,
         1.5411426859333744e-10,
     ),
-    False: (
+    "float32": (
         0.9999999957354482,
         -0.16666657992986322,
         0.008333051073881183,
         -0.00019809075573503976,
         2.6052249167051137e-06,
     ),
+    # float64 at the default level: 6 terms, absolute error 1.7e-11 (sin x / x).
+    "default": (
+        0.9999999999830322,
+        -0.1666666661702713,
+        0.008333330980937515,
+        -0.0001984086193559439,
+        2.7525304609923896e-06,
+        -2.3889778969685263e-08,
+    ),
 }
 _COS = {
-    True: (
+    "reference": (
         0.9999999999992525,
         -0.4999999999702466,
         0.04166666647340146,
@@ -77,7 +97,8 @@ _COS = {
         -2.752469651329583e-07,
         1.9907856848667623e-09,
     ),
-    False: (
+    # float32, and float64 at the default level: 6 terms, 2.2e-10.
+    "float32": (
         0.9999999997808176,
         -0.4999999935857934,
         0.041666636259901024,
@@ -86,54 +107,60 @@ _COS = {
         -2.6051495208646175e-07,
     ),
 }
+_COS["default"] = _COS["float32"]
 
 
-@jax.custom_jvp
-def sin_cos_bounded(x):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def sin_cos_bounded(x, reference_grade: bool = True):
     """(sin x, cos x) for |x| <= pi/2, by polynomials (no range reduction).
 
     Args:
         x: Angle, rad, with |x| <= pi/2 (larger |x| loses accuracy quickly).
+        reference_grade: float64 only (static): the reference grade's
+            polynomials, else the default level's.
 
     Returns:
         (sin x, cos x): float64 within 5e-14 |x| (sin) and 7.5e-13 (cos)
-        absolute on the whole range; float32 to a few ulp.
+        absolute on the whole range (default level: 1.7e-11 |x| and
+        2.2e-10); float32 to a few ulp.
     """
-    is64 = _is64(x)
+    grade = _grade(x, reference_grade)
     x2 = x * x
-    return x * _horner(x2, _SIN[is64]), _horner(x2, _COS[is64])
+    return x * _horner(x2, _SIN[grade]), _horner(x2, _COS[grade])
 
 
 @sin_cos_bounded.defjvp
-def _sin_cos_jvp(primals, tangents):
+def _sin_cos_jvp(reference_grade, primals, tangents):
     # The exact derivatives from the values themselves: no derivative
     # polynomials to evaluate (or to compile).
     (x,), (dx,) = primals, tangents
-    s, c = sin_cos_bounded(x)
+    s, c = sin_cos_bounded(x, reference_grade)
     return (s, c), (c * dx, -s * dx)
 
 
-@jax.custom_jvp
-def sin_versine(d):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def sin_versine(d, reference_grade: bool = True):
     """(sin d, 1 - cos d) for d in [-pi, pi], without cancellation.
 
     Uses the half angle e = d/2: sin d = 2 sin e cos e, 1 - cos d = 2 sin^2 e,
-    so the versine keeps its relative accuracy (float64: 1.6e-13) as d -> 0.
+    so the versine keeps its relative accuracy (float64: 1.6e-13; default
+    level 3.5e-11) as d -> 0.
 
     Args:
         d: Angle, rad, |d| <= pi.
+        reference_grade: as `sin_cos_bounded` (static).
 
     Returns:
         (sin d, 1 - cos d).
     """
-    s, c = sin_cos_bounded(0.5 * d)
+    s, c = sin_cos_bounded(0.5 * d, reference_grade)
     return 2.0 * s * c, 2.0 * s * s
 
 
 @sin_versine.defjvp
-def _sin_versine_jvp(primals, tangents):
+def _sin_versine_jvp(reference_grade, primals, tangents):
     (d,), (dd,) = primals, tangents
-    sin_d, vers = sin_versine(d)
+    sin_d, vers = sin_versine(d, reference_grade)
     return (sin_d, vers), ((1.0 - vers) * dd, sin_d * dd)
 
 
@@ -142,7 +169,7 @@ def _sin_versine_jvp(primals, tangents):
 # 6 terms, absolute error of log m 9e-15 (the atanh series: 8 terms, 1.1e-14);
 # float32: 4 terms, 2.4e-10.
 _ATANH = {
-    True: (
+    "reference": (
         1.9999999999999465,
         0.6666666667969444,
         0.39999994860217974,
@@ -150,45 +177,51 @@ _ATANH = {
         0.22174132162770763,
         0.1960969990474847,
     ),
-    False: (
+    "float32": (
         1.9999999986151018,
         0.6666681636002165,
         0.39974757185601384,
         0.29926514534457116,
     ),
 }
+# float64 at the default level: the 4 terms (2.4e-10), after one reciprocal step.
+_ATANH["default"] = _ATANH["float32"]
 _LN2 = math.log(2.0)
 
 
 # 1/d for d = m + 1 in [1 + 1/sqrt2, 1 + sqrt2]: a cubic (Chebyshev fit, relative
 # error 1.2e-4), then Newton steps r <- r (2 - d r), each squaring the error
-# (float64: two, 4.4e-16). Multiplies only, where a division would do: XLA does
+# (float64 reference grade: two, 4.4e-16; default level and float32: one,
+# 1.4e-8). Multiplies only, where a division would do: XLA does
 # not duplicate a division into the several uses of z, so the whole node
 # computation upstream of z was written to memory as its own (state, panel,
 # node) array; without it `wheel_forces` measured 4 % faster.
 _RECIP_CUBIC = (1.9740500027213925, -1.4540042975454939, 0.47360823498323157, -0.05756501462970105)
 
 
-def _reciprocal_of_m_plus_1(m, is64):
+def _reciprocal_of_m_plus_1(m, steps):
     d = m + 1.0
     r = _horner(d, _RECIP_CUBIC)
-    for _ in range(2 if is64 else 1):
+    for _ in range(steps):
         r = r * (2.0 - d * r)
     return r
 
 
-@jax.custom_jvp
-def fast_log(x):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def fast_log(x, reference_grade: bool = True):
     """Natural logarithm of positive, normal, finite x (no checks).
 
     Args:
         x: Positive normal floats (float32 or float64).
+        reference_grade: as `sin_cos_bounded` (static).
 
     Returns:
-        log x, within 1.2e-14 absolute (float64; float32: a few ulp);
-        d/dx = 1/x under autodiff.
+        log x, within 1.2e-14 absolute (float64; default level 5.4e-9: one
+        reciprocal step, 1.4e-8 relative, times |2z| <= 0.34; float32: a few
+        ulp); d/dx = 1/x under autodiff.
     """
-    is64 = _is64(x)
+    grade = _grade(x, reference_grade)
+    is64 = jnp.result_type(x) == jnp.float64
     itype, mbits, bias = (jnp.int64, 52, 1023) if is64 else (jnp.int32, 23, 127)
     bits = jax.lax.bitcast_convert_type(x, itype)
     mant_mask = (1 << mbits) - 1
@@ -199,11 +232,11 @@ def fast_log(x):
     big = m > math.sqrt(2.0)
     m = jnp.where(big, 0.5 * m, m)
     e = jnp.where(big, e + 1.0, e)
-    z = (m - 1.0) * _reciprocal_of_m_plus_1(m, is64)
-    return e * _LN2 + z * _horner(z * z, _ATANH[is64])
+    z = (m - 1.0) * _reciprocal_of_m_plus_1(m, 2 if grade == "reference" else 1)
+    return e * _LN2 + z * _horner(z * z, _ATANH[grade])
 
 
 @fast_log.defjvp
-def _fast_log_jvp(primals, tangents):
+def _fast_log_jvp(reference_grade, primals, tangents):
     (x,), (dx,) = primals, tangents
-    return fast_log(x), dx / x
+    return fast_log(x, reference_grade), dx / x

@@ -73,10 +73,12 @@ def _closed_form_normal_only(soil, wheel, h, slip):
     return scale * (fx_front + fx_rear), scale * (fz_front + fz_rear)
 
 
-#: The integrands are analytic here (n = 1). Measured worst: 6.9e-11 at 8
-#: nodes (the graded end panels raise their polynomial degree), 9.8e-12 at 24
-#: (F_x keeps a shear of order tan(1e-12) that the closed form leaves out).
-CLOSED_FORM_RTOL = {tj.DEFAULT_NODES: 2e-10, tj.REFERENCE_NODES: 3e-11}
+#: The integrands are analytic here (n = 1). Measured worst: 1.8e-9 (of F_x,
+#: a difference of larger terms) at 8 nodes, where the quadrature's share is
+#: 6.9e-11 (the graded end panels raise their polynomial degree) and the rest
+#: the default level's shorter sin/cos/log polynomials; 9.8e-12 at 24 (F_x
+#: keeps a shear of order tan(1e-12) that the closed form leaves out).
+CLOSED_FORM_RTOL = {tj.DEFAULT_NODES: 5e-9, tj.REFERENCE_NODES: 3e-11}
 
 
 @pytest.mark.parametrize("nodes", [tj.DEFAULT_NODES, tj.REFERENCE_NODES])

@@ -25,6 +25,11 @@ EPS32 = np.finfo(np.float32).eps
 SIN_COS_BOUNDS_64 = ((np.pi / 2, 7.6e-13),)
 #: The sine relative: sin x = x p(x^2), so 5.0e-14 |x| / |sin x| <= 5.0e-14 pi/2.
 SIN_RTOL_64 = 5.0e-14 * np.pi / 2 + 4 * EPS64
+#: float64 at the default level (reference_grade=False): 1.7e-11 |x| for sin,
+#: 2.2e-10 for cos; the log 5.4e-9 (one reciprocal step).
+SIN_COS_BOUND_DEFAULT = 2.2e-10 + 8 * EPS64
+SIN_RTOL_DEFAULT = 1.7e-11 * np.pi / 2 + 4 * EPS64
+LOG_BOUND_DEFAULT = 5.5e-9
 
 
 @pytest.mark.parametrize("dtype, eps", [(jnp.float64, EPS64), (jnp.float32, EPS32)])
@@ -41,6 +46,24 @@ def test_sin_cos_on_the_bounded_range(dtype, eps):
         assert err[np.abs(xr) <= edge].max() <= bound, (edge, err[np.abs(xr) <= edge].max())
     if dtype == jnp.float64:
         np.testing.assert_allclose(s, np.sin(xr), rtol=SIN_RTOL_64, atol=1e-300)
+
+
+def test_default_level_polynomials_meet_their_bounds():
+    # The kernel's default level (nodes < REFERENCE_NODES) uses shorter
+    # polynomials in float64; each is held to its stated error here.
+    x = np.linspace(-np.pi / 2, np.pi / 2, 20001)
+    s, c = jax.jit(lambda t: sin_cos_bounded(t, False))(jnp.asarray(x))
+    assert np.abs(np.asarray(c) - np.cos(x)).max() <= SIN_COS_BOUND_DEFAULT
+    np.testing.assert_allclose(s, np.sin(x), rtol=SIN_RTOL_DEFAULT, atol=1e-300)
+    d = np.concatenate([2 * x, np.geomspace(1e-12, 1e-2, 200)])
+    sin_d, vers = jax.jit(lambda t: sin_versine(t, False))(jnp.asarray(d))
+    np.testing.assert_allclose(vers, 2.0 * np.sin(0.5 * d) ** 2, rtol=2 * SIN_RTOL_DEFAULT)
+    np.testing.assert_allclose(sin_d, np.sin(d), rtol=0, atol=2 * (SIN_COS_BOUND_DEFAULT + 3e-11))
+    y = np.concatenate([np.linspace(0.5, 2.0, 4001), np.geomspace(1e-300, 1e300, 4001)])
+    err = np.abs(np.asarray(jax.jit(lambda t: fast_log(t, False))(jnp.asarray(y))) - np.log(y))
+    assert (err / np.maximum(np.abs(np.log(y)), 1.0)).max() <= LOG_BOUND_DEFAULT
+    # ... and no tighter than the reference grade's, which it must not be mistaken for.
+    assert err.max() > 1.2e-14
 
 
 def test_sin_versine_keeps_relative_accuracy_near_zero():
