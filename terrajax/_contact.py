@@ -78,9 +78,12 @@ REFERENCE_NODES = 24
 
 #: Shear boundary-layer panel width, in e-folding widths of the shear factor.
 LAYER_WIDTHS = 6.0
+#: log(sigma) - log(modulus) where the depth is not positive: exp gives 0
+#: (finite in float32, so that its gradient is 0 * finite = 0).
+NO_STRESS = -1e30
 
 
-def _shear_factor(a, scale, locked):
+def _shear_factor(a, scale, locked, shared=False):
     """sign(j) (1 - exp(-|j|/k)) for j/k = a * scale, with slope 1 at j = 0.
 
     The sign is a constant per branch (no derivative), so d/dj at j = 0 is the
@@ -89,10 +92,19 @@ def _shear_factor(a, scale, locked):
     absolute error stays at rounding, and it is multiplied by a bounded
     shear strength. For a locked wheel (scale infinite) the limit sign(a)
     is returned.
+
+    `shared`: the factor feeds several force sums. It is then divided by its
+    sign instead of multiplied (the same value exactly): XLA:CPU writes a
+    division's result to memory for all its consumers, where the product,
+    cheap to recompute, was recomputed in each sum together with the node's
+    angles and j. All four forces: 903 -> 800 ns/state with the stress law's
+    exp made last as well (`_contact_integrals`; one core, best of 50 calls of
+    4096 states, session 15).
     """
     x = a * scale
     sgn = jnp.where(x >= 0, 1.0, -1.0).astype(x.dtype)
-    return jnp.where(locked, jnp.sign(a), sgn * (1.0 - jnp.exp(-sgn * x)))
+    decay = jnp.where(locked & (a != 0), 0.0, jnp.exp(-sgn * x))
+    return (1.0 - decay) / sgn if shared else sgn * (1.0 - decay)
 
 
 # --------------------------------------------------------------------------
@@ -299,7 +311,9 @@ def _contact_integrals(
     def stress(sin_d, vers):
         """sigma where theta_f - theta_e has sine `sin_d` and versine `vers`."""
         positive, log_depth = _safe_log(rn * (sf * sin_d - cf * vers), floor, grade)
-        return jnp.where(positive, jnp.exp(log_modulus + n_exp * log_depth), 0.0)
+        # exp last (it gives the 0 where the depth is not positive): XLA:CPU
+        # writes sigma to memory once for the four force sums (`_shear_factor`).
+        return jnp.exp(log_modulus + jnp.where(positive, n_exp * log_depth, NO_STRESS))
 
     def panel_sums(arc, sin_d, vers, sigma, weight):
         """The integrands of SPEC §5 at one node of every panel, summed over panels."""
@@ -313,7 +327,7 @@ def _contact_integrals(
         )
         a_x = rn * jnp.where(drive, rho_c * arc - creep * chord, braking)
         strength = cohesion + sigma * tan_phi
-        tau_x = strength * _shear_factor(a_x, scale_x, locked_c)
+        tau_x = strength * _shear_factor(a_x, scale_x, locked_c, shared=not normal_only)
         out = {"normal_force": jnp.sum(weight * (tau_x * sin_t + sigma * cos_t), axis=(-2, -1))}
         if normal_only:
             return out
