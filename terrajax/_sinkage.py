@@ -76,10 +76,13 @@ MIN_SINKAGE_RATIO = 1e-12
 #: braking with a high friction angle, F_z < 0 until h ~ r) bisects, ~40.
 MAX_STEPS = 64
 #: States per block of a large batch: the kernel maps over blocks so that its
-#: (state x node) temporaries stay in cache. CPU time per state is flat from
-#: 1024 to 8192 (within 4 %); on two cores 4096 ran 8.14 us/state against
-#: 8.52 at 2048 (XLA splits more of the larger fusions over both cores).
-CHUNK_STATES = 4096
+#: (state x node) temporaries stay in cache. Measured in session 15 (4096
+#: before): `tj.wheel_forces` on 131 072 states, both cores (two parts in
+#: threads), 7.74e5 states/s against 7.32e5 at 4096 and 7.67e5 at 512; one
+#: core 4.03e5 against 3.87e5; a 1e6-point `tj.sweep` 1.28 against 1.31 s.
+#: One compiled call over both cores (XLA splitting each fusion over them)
+#: prefers larger blocks: 1878 against 1717 ns/state at 4096 (65 536 states).
+CHUNK_STATES = 1024
 
 
 def residual_tolerance(dtype, nodes: int = DEFAULT_NODES) -> float:
