@@ -149,6 +149,7 @@ def _contact_integrals(
     nodes: int = DEFAULT_NODES,
     normal_only: bool = False,
     concatenate_panels: bool = False,
+    coarse: bool = False,
 ):
     """The force integrals of SPEC §5 at a sinkage (elementwise, no validation).
 
@@ -172,6 +173,9 @@ def _contact_integrals(
             each part apart. The same sums in another order (equal to
             rounding); their tangents are faster this way, so `wheel_forces`'
             derivative rule passes True.
+        coarse: F_z alone (with `normal_only`) on two panels, [theta_r,
+            theta_m] and [theta_m, theta_f], with the graded rules of the
+            singular ends (static): the sinkage solve's first iterations.
 
     Returns:
         dict with normal_force, and unless `normal_only` also drawbar_pull,
@@ -285,6 +289,14 @@ def _contact_integrals(
     eq_start, eq_width = (rear[..., :-1, :] - col(theta_r)) * ratio_eq, width_r * ratio_eq
     front = jnp.concatenate([col(span), cuts[..., None], jnp.zeros_like(col(span))], axis=-2)
     start_f, width_f = front[..., :-1, :], front[..., :-1, :] - front[..., 1:, :]
+    if coarse:  # one panel per region, graded at its singular end
+        if not normal_only:
+            raise ValueError("coarse=True integrates F_z alone: pass normal_only=True")
+        start_r, width_r = col(theta_f - theta_r), col(theta_m - theta_r)
+        eq_start, eq_width = jnp.zeros_like(start_r), col(span)
+        start_f = width_f = col(span)
+        u_r, w_r = (jnp.asarray(x[:1], dtype) for x in paper_rule[:2])
+        u_f, w_f = (jnp.asarray(x[3:], dtype) for x in paper_rule[2:])
 
     sf, cf, rn = col(sin_f), col(cos_f), col(r)
     log_modulus = col(jnp.log(soil.kc / b + soil.kphi))
@@ -392,5 +404,5 @@ def _contact_integrals(
 #: Traced once per signature: the jaxpr (and JAX's cached transforms of it) is
 #: reused by every solve, gradient and caller that evaluates the quadrature.
 contact_integrals = jax.jit(
-    _contact_integrals, static_argnames=("nodes", "normal_only", "concatenate_panels")
+    _contact_integrals, static_argnames=("nodes", "normal_only", "concatenate_panels", "coarse")
 )

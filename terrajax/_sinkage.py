@@ -83,6 +83,12 @@ MAX_STEPS = 64
 #: One compiled call over both cores (XLA splitting each fusion over them)
 #: prefers larger blocks: 1878 against 1717 ns/state at 4096 (65 536 states).
 CHUNK_STATES = 1024
+#: Residual scale of the coarse iterations (`trusted_residual`'s role): a
+#: secant step from |r_prev r| <= COARSE_TRUSTED^2 leaves ~C |r_prev r| <= 2e-7.
+COARSE_TRUSTED = 3e-3
+#: Relative error of the coarse solve's last secant slope as the fine F_z's,
+#: at most (measured: 2.5e-5 on the benchmark's states).
+COARSE_SLOPE_ERROR = 1e-3
 
 
 def residual_tolerance(dtype, nodes: int = DEFAULT_NODES) -> float:
@@ -140,14 +146,22 @@ def _closed_form_start(soil, wheel, load, slip):
     return jnp.clip(h0, 1e-9 * r, 0.9 * r)
 
 
-def _log_residual(params, quad_nodes):
+def _log_residual(params, quad_nodes, coarse=False):
     """y -> log F_z(e^y) - log W at the parameters `params` (elementwise)."""
     soil, wheel, log_load, slip, slip_angle, gravity = params
     tiny = jnp.finfo(jnp.result_type(log_load, wheel.radius, soil.n)).tiny
 
     def residual(y):
         fz = contact_integrals(
-            soil, wheel, jnp.exp(y), slip, slip_angle, gravity, nodes=quad_nodes, normal_only=True
+            soil,
+            wheel,
+            jnp.exp(y),
+            slip,
+            slip_angle,
+            gravity,
+            nodes=quad_nodes,
+            normal_only=True,
+            coarse=coarse,
         )["normal_force"]
         return jnp.log(jnp.maximum(fz, tiny)) - log_load
 
@@ -167,14 +181,32 @@ def _sinkage_root(soil, wheel, load, slip, slip_angle, gravity, nodes):
     y_lo, y_hi = y_min.astype(dtype), y_max.astype(dtype)
     exponent = soil.n + soil.n1 * jnp.abs(slip)
     slope = jnp.broadcast_to(exponent + 0.5, shape).astype(dtype)
-    y_star, converged, pinned, steps = safeguarded_secant(
-        _log_residual(params, nodes),
+    trusted = trusted_residual(dtype, nodes)
+    # The coarse quadrature's root, then the fine one's from there, with the
+    # coarse solve's last slope (module docstring).
+    y_c, _, _, _, slope_c, measured = safeguarded_secant(
+        _log_residual(params, DEFAULT_NODES, coarse=True),
         y0,
         slope,
         y_lo,
         y_hi,
-        trusted_residual(dtype, nodes),
+        COARSE_TRUSTED,
         MAX_STEPS,
+        return_slope=True,
+    )
+    # A secant step on a slope of relative error e leaves ~e |r|: trusted from
+    # e |r| <= 0.02 trusted^2 (the margin of `trusted_residual`), where the
+    # coarse solve's last step measured its slope.
+    first_trusted = jnp.where(measured, 0.02 * trusted * trusted / COARSE_SLOPE_ERROR, 0.0)
+    y_star, converged, pinned, steps = safeguarded_secant(
+        _log_residual(params, nodes),
+        y_c,
+        jnp.where(measured, slope_c, slope),
+        y_lo,
+        y_hi,
+        trusted,
+        MAX_STEPS,
+        first_trusted,
     )
     status = jnp.where(
         pinned,

@@ -13,7 +13,9 @@ import jax.numpy as jnp
 __all__ = ["safeguarded_secant"]
 
 
-def safeguarded_secant(f, y0, slope0, y_lo, y_hi, trusted, max_steps):
+def safeguarded_secant(
+    f, y0, slope0, y_lo, y_hi, trusted, max_steps, first_trusted=0.0, *, return_slope=False
+):
     """Secant iteration on f(y) = 0 (values only), f increasing through its first root.
 
     The first step uses the model slope `slope0` (e.g. of a closed-form
@@ -26,7 +28,11 @@ def safeguarded_secant(f, y0, slope0, y_lo, y_hi, trusted, max_steps):
     so the loop stops once a secant step has been applied from
     |r_prev r| <= trusted^2 (the Newton rule |r| <= trusted is the case
     r_prev = r), or at a point with |r| <= trusted^2 / 4, which already meets it
-    (the step is still taken where it stays in the bracket).
+    (the step is still taken where it stays in the bracket). The first step,
+    on `slope0` alone, is trusted from |r| <= `first_trusted` (0: never): a
+    step on a slope of relative error e leaves about e |r| + C r^2, so pass
+    ~ trusted^2 / e where `slope0` is known to e (e.g. from a solve of a
+    nearby function).
 
     Values only: no derivative pass, so f is traced once and a step costs
     one evaluation (two value evaluations cost about what one with its JVP
@@ -40,15 +46,19 @@ def safeguarded_secant(f, y0, slope0, y_lo, y_hi, trusted, max_steps):
         trusted: Residual scale: a step leaving ~C |r_prev r| is trusted
             when |r_prev r| <= trusted^2.
         max_steps: Evaluation budget per state.
+        first_trusted: Residual from which the first step is trusted.
+        return_slope: also return the slope of the last step, and whether
+            it was a secant of that step's two evaluations (static).
 
     Returns:
-        (y, converged, pinned, steps): pinned means y reached y_hi with
-        f < 0; steps counts evaluations of f per state.
+        (y, converged, pinned, steps), and (slope, measured) if
+        `return_slope`: pinned means y reached y_hi with f < 0; steps counts
+        evaluations of f per state.
     """
     trusted2 = trusted * trusted
 
     def step(carry):
-        y, y_prev, r_prev, slope, lo, hi, hi_known, k, done, pinned = carry
+        y, y_prev, r_prev, slope, lo, hi, hi_known, k, done, pinned, measured = carry
         value = f(y)
         below = value < 0
         lo = jnp.where(below, jnp.maximum(lo, y), lo)
@@ -61,7 +71,7 @@ def safeguarded_secant(f, y0, slope0, y_lo, y_hi, trusted, max_steps):
             & (secant > 0.3 * slope0)
             & (secant < 3.0 * slope0)
         )
-        slope = jnp.where(usable, secant, slope)
+        slope = jnp.where(usable & ~done, secant, slope)  # frozen once done
         newton = y - value / slope
         fallback = jnp.where(hi_known, 0.5 * (lo + hi), jnp.minimum(y + 1.0, hi))
         ok = (newton >= lo) & (newton <= hi) & jnp.isfinite(newton)
@@ -71,7 +81,12 @@ def safeguarded_secant(f, y0, slope0, y_lo, y_hi, trusted, max_steps):
         # sinkage): stop here, keeping y where the step would leave the bracket
         # (a bisection fallback from a collapsed bracket would only move away).
         met = jnp.abs(value) <= 0.25 * trusted2
-        small = met | (ok & usable & (jnp.abs(value * r_prev) <= trusted2))
+        first = ~jnp.isfinite(r_prev)
+        small = met | (
+            ok
+            & jnp.where(first, jnp.abs(value) <= first_trusted, usable)
+            & (first | (jnp.abs(value * r_prev) <= trusted2))
+        )
         y_new = jnp.where(done | now_pinned | (met & ~ok), y, y_new)
         return (
             y_new,
@@ -84,6 +99,7 @@ def safeguarded_secant(f, y0, slope0, y_lo, y_hi, trusted, max_steps):
             k + jnp.where(done, 0, 1),
             done | small | now_pinned,
             pinned | (now_pinned & ~done),
+            jnp.where(done, measured, usable & ok),
         )
 
     def keep_going(carry):
@@ -101,6 +117,9 @@ def safeguarded_secant(f, y0, slope0, y_lo, y_hi, trusted, max_steps):
         jnp.zeros(y0.shape, jnp.int32),
         false,
         false,
+        false,
     )
-    y, _, _, _, _, _, _, k, done, pinned = jax.lax.while_loop(keep_going, step, init)
+    y, _, _, slope, _, _, _, k, done, pinned, measured = jax.lax.while_loop(keep_going, step, init)
+    if return_slope:
+        return y, done & ~pinned, pinned, k, slope, measured
     return y, done & ~pinned, pinned, k
