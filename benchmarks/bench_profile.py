@@ -88,8 +88,59 @@ def _fused_chain(y):
     return f
 
 
-def _census(jaxpr, fine_steps: float, mult: float = 1.0, counts=None) -> Counter:
-    """Elements produced per primitive (per state), loops unrolled by trip count."""
+#: Primitives that call a jaxpr which `_while_trips` enters.
+CALLS = ("jit", "pjit", "closed_call", "custom_jvp_call", "custom_vjp_call", "checkpoint", "remat")
+
+
+def _while_trips(closed, *args) -> list[int]:
+    """Iterations of each while loop, in the order they run, of one evaluation.
+
+    Evaluates `closed` equation by equation, entering the calls of `CALLS` and
+    running each `while` in Python (one state: cheap); other primitives, and
+    loops inside them, run as bound.
+    """
+    import jax
+    from jax.extend import core
+
+    trips: list[int] = []
+
+    def run(jaxpr, consts, args):
+        env = dict(zip(jaxpr.constvars, consts)) | dict(zip(jaxpr.invars, args))
+        read = lambda v: v.val if isinstance(v, core.Literal) else env[v]  # noqa: E731
+        for eqn in jaxpr.eqns:
+            vals = [read(v) for v in eqn.invars]
+            inner = eqn.params.get("jaxpr", eqn.params.get("call_jaxpr"))
+            if eqn.primitive.name in CALLS and inner is not None:
+                closed = hasattr(inner, "consts")
+                out = run(inner.jaxpr if closed else inner, inner.consts if closed else [], vals)
+            elif eqn.primitive.name == "while":
+                p = eqn.params
+                nc, nb = p["cond_nconsts"], p["body_nconsts"]
+                cond, body = p["cond_jaxpr"], p["body_jaxpr"]
+                cc, bc, carry = vals[:nc], vals[nc : nc + nb], vals[nc + nb :]
+                slot, k = len(trips), 0
+                trips.append(0)
+                while bool(jax.core.eval_jaxpr(cond.jaxpr, cond.consts, *cc, *carry)[0]):
+                    carry = run(body.jaxpr, body.consts, [*bc, *carry])
+                    k += 1
+                trips[slot] = k
+                out = carry
+            else:
+                out = eqn.primitive.bind(*vals, **eqn.params)
+                out = out if eqn.primitive.multiple_results else [out]
+            env.update(zip(eqn.outvars, out))
+        return [read(v) for v in jaxpr.outvars]
+
+    run(closed.jaxpr, closed.consts, args)
+    return trips
+
+
+def _census(jaxpr, trips, mult: float = 1.0, counts=None) -> Counter:
+    """Elements produced per primitive (per state), loops unrolled by trip count.
+
+    `trips`: an iterator over the while loops' iteration counts, in the order
+    the census meets them (`_while_trips`' order for loops that are not nested).
+    """
     from jax.extend.core import ClosedJaxpr, Jaxpr
 
     counts = Counter() if counts is None else counts
@@ -101,7 +152,7 @@ def _census(jaxpr, fine_steps: float, mult: float = 1.0, counts=None) -> Counter
             m = mult * eqn.params["length"]
             sub = [eqn.params["jaxpr"].jaxpr]
         elif name == "while":
-            m = mult * fine_steps
+            m = mult * next(trips)
             sub = [eqn.params["body_jaxpr"].jaxpr, eqn.params["cond_jaxpr"].jaxpr]
         else:
             for v in eqn.params.values():
@@ -112,7 +163,7 @@ def _census(jaxpr, fine_steps: float, mult: float = 1.0, counts=None) -> Counter
                         sub.append(j)
         if sub:
             for s in sub:
-                _census(s, fine_steps, m, counts)
+                _census(s, trips, m, counts)
             continue
         size = sum(int(np.prod(o.aval.shape)) for o in eqn.outvars if hasattr(o.aval, "shape"))
         counts[name] += m * size
@@ -122,9 +173,10 @@ def _census(jaxpr, fine_steps: float, mult: float = 1.0, counts=None) -> Counter
 def _phases(n: int, repeats: int, budget_s: float) -> dict:
     """ns/state of the kernel's pieces, float64, timed interleaved on n states.
 
-    one F_z: `contact_integrals(normal_only=True)` at the default level
-    (each secant step of the sinkage solve evaluates one, usually three per
-    solve); all forces: the
+    one F_z: `contact_integrals(normal_only=True)` at the default level (the
+    fine phase of the sinkage solve evaluates one per step, usually one per
+    solve); one coarse F_z: the same with `coarse=True` (its first phase,
+    usually three); all forces: the
     full `contact_integrals` (the final evaluation); all forces + d/dh: the
     same under `jax.jvp` in h (what a gradient linearises at the root, not
     the forward pass); solve: `solve_sinkage`; total: `_wheel_forces`.
@@ -143,16 +195,17 @@ def _phases(n: int, repeats: int, budget_s: float) -> dict:
     st = {k: jnp.asarray(v) for k, v in states(n).items()}
     h = jnp.full(n, 0.01)
 
-    def fz(h, nodes=tj.DEFAULT_NODES):
+    def fz(h, coarse=False):
         return contact_integrals(
-            soil, wheel, h, st["slip"], st["slip_angle"], 9.80665, nodes=nodes, normal_only=True
+            soil, wheel, h, st["slip"], st["slip_angle"], 9.80665, normal_only=True, coarse=coarse
         )["normal_force"]
 
     def forces(h):
         return contact_integrals(soil, wheel, h, st["slip"], st["slip_angle"], 9.80665)
 
     fns = {
-        "one F_z (secant step)": tj.jit(fz),
+        "one F_z (fine secant step)": tj.jit(fz),
+        "one coarse F_z (coarse secant step)": tj.jit(lambda h: fz(h, coarse=True)),
         "all forces + d/dh (gradient's linearisation)": tj.jit(
             lambda h: jax.jvp(forces, (h,), (jnp.ones_like(h),))
         ),
@@ -204,7 +257,9 @@ def run(quick: bool = False, budget_s: float = 60.0) -> dict:
             jaxpr = jax.make_jaxpr(
                 lambda *a: _wheel_forces(soil, wheel, *a, 9.80665, tj.DEFAULT_NODES)
             )(*one)
-            counts = _census(jaxpr.jaxpr, steps)
+            # The solve's loops: the coarse F_z's, then the fine quadrature's.
+            coarse, fine = _while_trips(jaxpr, *one)
+            counts = _census(jaxpr.jaxpr, iter([coarse, fine]))
             costly = {k: float(counts.get(k, 0)) for k in COSTLY if counts.get(k, 0)}
             cheap = float(sum(v for k, v in counts.items() if k not in COSTLY))
             ns = res["ns_per_element"][dt]
@@ -213,7 +268,9 @@ def run(quick: bool = False, budget_s: float = 60.0) -> dict:
             # Cheap ops (add, mul, select, compare, broadcast...) at the fused
             # cost: a lower bound, XLA does not fuse everything.
             pred["other (fused mul_add cost)"] = cheap * ns["fused mul_add x32"]
-            res["ops_per_state"][dt] = dict(costly, other=cheap, fine_steps=steps)
+            res["ops_per_state"][dt] = dict(
+                costly, other=cheap, coarse_steps=float(coarse), fine_steps=steps
+            )
             res["predicted_ns_per_state"][dt] = dict(
                 pred, transcendental=transcendental, total=float(sum(pred.values()))
             )
@@ -238,7 +295,8 @@ def run(quick: bool = False, budget_s: float = 60.0) -> dict:
     print_table(
         f"where the time goes ({jax.devices()[0].device_kind}): ns/element of XLA ops "
         f"({n} elements, medians) x elements per state of _wheel_forces "
-        f"(fine evaluations: {res['ops_per_state']['float64']['fine_steps']:.0f})",
+        f"(F_z evaluations: {res['ops_per_state']['float64']['coarse_steps']:.0f} coarse, "
+        f"{res['ops_per_state']['float64']['fine_steps']:.0f} fine)",
         ["op", "ns f64", "ns f32", "elements/state f64", "us/state f64"],
         rows,
     )

@@ -32,7 +32,7 @@ from ._forces import forces_at_sinkage as forces_at_sinkage
 from ._params import Soil as Soil
 from ._params import Wheel as Wheel
 from ._results import RESULTS as RESULTS
-from ._sinkage import CHUNK_STATES as CHUNK_STATES
+from ._blocks import CHUNK_STATES as CHUNK_STATES
 from ._sinkage import residual_tolerance as residual_tolerance
 from ._sinkage import solve_sinkage as solve_sinkage
 from ._sinkage import wheel_forces as wheel_forces

@@ -4,22 +4,39 @@ The solve iterates on y = log h with the residual
 log F_z(e^y) - log W, which is close to linear in y (F_z grows like
 h^(n + 1/2)). From a closed-form start (Bekker's rigid wheel extended to
 the paper's rear region, within ~20 % in F_z) it runs a safeguarded secant
-iteration on the quadrature (values only), usually three evaluations: the
-first step uses the closed form's slope n + 1/2, the next ones the secant
-through the last two evaluations. A secant step from residuals r_prev, r
-leaves ~C |r_prev r| with C ~ 0.02 measured, so the loop stops after
-applying one from |r_prev r| <= trusted_residual^2 = rtol / 0.5 (a margin
-of 25 on C). Every step is safeguarded by a bracket [lo, hi] updated from
-the evaluated signs (F_z is continuous, F_z(0) = 0): a step that leaves the
-bracket bisects instead. The physical root is the first crossing F_z = W
-as the wheel sinks from the surface; with lo starting at the surface, the
-safeguarded iteration stays in the bracket that contains it whenever
-F_z < W below the start. Two value evaluations cost about what one Newton
-evaluation with its JVP does, and the residual is traced once instead of
-twice with its tangent (compile 30 % shorter). A predictor on a coarse
-quadrature (two evaluations at 4 nodes per panel) saved one fine
-evaluation but no time, and its second traced copy of the integrals cost
-10-15 % of every compile that holds the kernel: removed (docs/model.md).
+iteration (values only) in two phases:
+
+1. On a coarse F_z: two panels of 8 nodes, [theta_r, theta_m] and
+   [theta_m, theta_f], graded at their singular ends (2 of the fine
+   quadrature's 7 rows of nodes; `contact_integrals(..., coarse=True)`).
+   F_z, unlike the other forces, hardly sees the thin shear layers and
+   j_x kinks that the fine panels resolve: on the benchmark's states it
+   agrees with the fine quadrature to 8e-7 at the roots (median 1e-8), on
+   the contract's random envelope to 1.3e-2 at worst (median 1.5e-7). Two
+   or three evaluations reach its root (steps trusted from |r_prev r| <=
+   `COARSE_TRUSTED`^2).
+2. On the fine quadrature, from the coarse root, whose residual there is the
+   coarse quadrature's error. The first step uses the coarse phase's last
+   secant slope (relative error 2.5e-5 at most on the benchmark's states) and
+   is trusted from |r| <= 0.02 trusted^2 / `COARSE_SLOPE_ERROR` = 2e-6 where
+   that slope was measured by the coarse phase's last step; otherwise, and
+   after an untrusted step, the secant of the fine evaluations takes over.
+   Usually one evaluation.
+
+A secant step from residuals r_prev, r leaves ~C |r_prev r| with C ~ 0.02
+measured, so a phase stops after applying one from |r_prev r| <=
+trusted_residual^2 = rtol / 0.5 (a margin of 25 on C). Every step is
+safeguarded by a bracket [lo, hi] updated from the evaluated signs (F_z is
+continuous, F_z(0) = 0): a step that leaves the bracket bisects instead. The
+physical root is the first crossing F_z = W as the wheel sinks from the
+surface; with lo starting at the surface, the safeguarded iteration stays in
+the bracket that contains it whenever F_z < W below the start. Measured
+(session 15, one core, 1024 states, best of 200 calls): one fine F_z 458 ns
+per state, one coarse 141, the solve 1019 (three fine evaluations before:
+~1530), `wheel_forces` 1862. An earlier coarse predictor (the
+fine panels at 4 nodes each) saved an evaluation but no time: a row of 4
+nodes costs what a row of 8 does. The coarse F_z's traced copy makes XLA's
+compile of `wheel_forces` 9 % longer (1.45-1.52 -> 1.59-1.65 s).
 
 Derivatives come from the implicit function theorem at the root,
 dh = (dW - dF_z/dp dp)/(dF_z/dh), never from unrolling the iterations.
@@ -47,6 +64,7 @@ from jax.ad_checkpoint import checkpoint_name
 import jax.numpy as jnp
 import numpy as np
 
+from ._blocks import CHUNK_STATES, SINKAGE_NAME, map_over_blocks
 from ._buckets import run_bucketed
 from ._contact import DEFAULT_NODES, REFERENCE_NODES, contact_integrals, stress_exponent
 from ._forces import WheelForces, empty_forces
@@ -58,31 +76,22 @@ from ._solvers import quadrature_tolerance, safeguarded_secant
 from ._validation import as_state_arrays, check_domain, field_shapes, state_is_valid, validate_state
 
 __all__ = [
-    "recompute_in_reverse",
     "wheel_forces",
     "unchecked_wheel_forces",
     "wheel_forces_jit",
     "solve_sinkage",
     "residual_tolerance",
-    "CHUNK_STATES",
 ]
 
 #: Deepest sinkage the solve may use, as a fraction of the radius.
 MAX_SINKAGE_RATIO = 1.0 - 1e-6
 #: Shallowest: the bracket's lower end (F_z is below any load there).
 MIN_SINKAGE_RATIO = 1e-12
-#: Evaluations per state at most. Ordinary states take 3; a state whose
+#: Evaluations per state and phase at most. Ordinary states take 2-3 coarse
+#: and 1 fine; a state whose
 #: root sits where F_z is steep and the log residual clamped below it (e.g.
 #: braking with a high friction angle, F_z < 0 until h ~ r) bisects, ~40.
 MAX_STEPS = 64
-#: States per block of a large batch: the kernel maps over blocks so that its
-#: (state x node) temporaries stay in cache. Measured in session 15 (4096
-#: before): `tj.wheel_forces` on 131 072 states, both cores (two parts in
-#: threads), 7.74e5 states/s against 7.32e5 at 4096 and 7.67e5 at 512; one
-#: core 4.03e5 against 3.87e5; a 1e6-point `tj.sweep` 1.28 against 1.31 s.
-#: One compiled call over both cores (XLA splitting each fusion over them)
-#: prefers larger blocks: 1878 against 1717 ns/state at 4096 (65 536 states).
-CHUNK_STATES = 1024
 #: Residual scale of the coarse iterations (`trusted_residual`'s role): a
 #: secant step from |r_prev r| <= COARSE_TRUSTED^2 leaves ~C |r_prev r| <= 2e-7.
 COARSE_TRUSTED = 3e-3
@@ -248,63 +257,6 @@ def solve_sinkage(
     return jnp.exp(y), status, steps
 
 
-def _blocked(fn, arrays, statics, chunk):
-    """fn over the broadcast state arrays, mapped over blocks of `chunk` states.
-
-    `arrays` is a pytree whose leaves broadcast together (scalars stay scalars
-    and are closed over); outputs must be per-state arrays of that shape.
-    """
-    leaves, tree = jax.tree_util.tree_flatten(arrays)
-    shape = jnp.broadcast_shapes(*(jnp.shape(x) for x in leaves))
-    size = int(np.prod(shape)) if shape else 1
-    if size <= chunk:
-        return fn(tree.unflatten(leaves), *statics)
-    blocks = -(-size // chunk)
-    pad = blocks * chunk - size
-    is_state = [jnp.ndim(x) > 0 for x in leaves]
-
-    def split(x):
-        flat = jnp.broadcast_to(x, shape).reshape(-1)
-        # Pad with the last state (in-domain), never with zeros.
-        flat = jnp.concatenate([flat, jnp.broadcast_to(flat[-1], (pad,))]) if pad else flat
-        return flat.reshape(blocks, chunk)
-
-    mapped = [split(x) for x, st in zip(leaves, is_state) if st]
-
-    def one(block):
-        it = iter(block)
-        full = [next(it) if st else x for x, st in zip(leaves, is_state)]
-        return fn(tree.unflatten(full), *statics)
-
-    out = jax.lax.map(recompute_in_reverse(one), mapped)
-    return jax.tree_util.tree_map(lambda x: x.reshape(-1)[:size].reshape(shape), out)
-
-
-#: The name of the solved sinkage in the kernel's jaxpr (`recompute_in_reverse`).
-SINKAGE_NAME = "terrajax_sinkage"
-
-
-def recompute_in_reverse(fn):
-    """`fn` (a block of wheel-force evaluations) whose reverse-mode derivative keeps
-    only its inputs and the solved sinkage and recomputes the force integrals'
-    linearisation in the backward pass.
-
-    For the loops over blocks (`_blocked`'s `lax.map`, a sweep's chunks): storing
-    that linearisation, (states x nodes) residuals of every block, made the
-    backward pass memory-bound. The gradient of a sweep: 3.3x -> 1.8x its forward
-    pass (`benchmarks/bench_grad.py`, session 13). Forward mode (fits' jacfwd)
-    and plain calls are unchanged. Not applied to a single block: its programs
-    (the report's solvers) compiled 10 % slower with it and gain nothing.
-    prevent_cse=False: inside a loop XLA cannot merge the recomputation away;
-    with the barrier the default adds, a 20-log fit batch took 0.92 s against 0.86.
-    """
-    return jax.checkpoint(
-        fn,
-        prevent_cse=False,
-        policy=jax.checkpoint_policies.save_only_these_names(SINKAGE_NAME),
-    )
-
-
 def _wheel_forces_block(args, nodes):
     soil, wheel, load, slip, slip_angle, gravity = args
     valid = state_is_valid(soil, wheel, slip, slip_angle, gravity) & (load > 0) & jnp.isfinite(load)
@@ -347,7 +299,7 @@ def unchecked_wheel_forces(
 
     Batches larger than `chunk` states are mapped over blocks of that size.
     """
-    return _blocked(
+    return map_over_blocks(
         _wheel_forces_block_jit, (soil, wheel, load, slip, slip_angle, gravity), (nodes,), chunk
     )
 

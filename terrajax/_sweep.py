@@ -24,8 +24,7 @@ from ._validation import check_domain, validate_state
 from ._distributed import local_mesh
 from ._gravity import EARTH
 from ._params import Soil, Wheel, is_concrete
-from ._sinkage import CHUNK_STATES
-from ._sinkage import recompute_in_reverse
+from ._blocks import CHUNK_STATES, recompute_in_reverse
 from ._sinkage import unchecked_wheel_forces as _wheel_forces
 from ._threads import PARALLEL_MIN_PART_BLOCKS, batch_threads, in_threads
 

@@ -86,18 +86,29 @@ def test_op_census_counts_the_kernel_work():
     import jax.numpy as jnp
 
     import terrajax as tj
-    from benchmarks.bench_profile import _census
+    from benchmarks.bench_profile import _census, _while_trips
     from terrajax.kernels import wheel_forces as _wheel_forces
 
     soil, wheel = tj.soils.get("ishigami2006-regolith"), tj.Wheel(0.09, 0.11)
     one = [jnp.asarray(v) for v in (40.0, 0.3, 0.2)]
     nodes = tj.DEFAULT_NODES
     jaxpr = jax.make_jaxpr(lambda *a: _wheel_forces(soil, wheel, *a, tj.EARTH, nodes))(*one)
-    c1, c3 = _census(jaxpr.jaxpr, 1.0), _census(jaxpr.jaxpr, 3.0)
-    # Every quadrature evaluation takes two exponentials (stress and shear) at
-    # each of the 7 x nodes points; more Newton steps mean proportionally more.
-    assert c1["exp"] >= 2 * 7 * nodes
-    assert c3["exp"] > c1["exp"] + 2 * 7 * nodes
+    # The solve's two loops (coarse F_z, then fine), counted by running them;
+    # the fine one's count is the kernel's own num_steps.
+    coarse, fine = _while_trips(jaxpr, *one)
+    out = tj.jit(_wheel_forces, static_argnames="nodes")(soil, wheel, *one, tj.EARTH, nodes=nodes)
+    assert fine == int(out.num_steps) >= 1 and coarse >= 1
+
+    def census(coarse, fine):
+        return _census(jaxpr.jaxpr, iter([coarse, fine]))
+
+    base = census(1, 1)
+    # Every fine evaluation takes two exponentials (stress and shear) at each
+    # of the 7 x nodes points, a coarse one at 2 x nodes; the final forces too.
+    assert base["exp"] >= 2 * 7 * nodes
+    assert census(1, 2)["exp"] - base["exp"] >= 2 * 7 * nodes
+    assert 2 * 2 * nodes <= census(2, 1)["exp"] - base["exp"] < 2 * 7 * nodes
     # The per-node trigonometry is polynomial: what remains of sin/cos/log is
     # per state (angles, moduli), far below one call per node.
+    c3 = census(3, 3)
     assert c3["sin"] + c3["cos"] + c3["log"] < 7 * nodes

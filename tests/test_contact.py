@@ -394,3 +394,28 @@ def test_friendly_inputs_lists_empty_and_named_shape_errors():
         tj.wheel_forces(REGOLITH, PAPER_WHEEL, np.full(3, 40.0), np.zeros(4), 0.1)
     with pytest.raises(ValueError, match=r"got 0.2 at index \(1,\)"):
         tj.forces_at_sinkage(REGOLITH, PAPER_WHEEL, [0.01, 0.2, 0.03], 0.1, 0.1)
+
+
+def test_coarse_normal_force_and_one_fine_step():
+    """The sinkage solve's coarse F_z (two panels of 8 nodes, its first phase)
+    against the reference on the benchmark's kind of states (paper wheel and
+    soil, loads 10-80 N, s in [-0.9, 0.9], |beta| <= 30 deg) at their solved
+    sinkage: within 2e-6 relative (measured: at most 8.3e-7 on 4096 such
+    states). There the fine phase needs one evaluation, its first step trusted
+    on the coarse phase's slope. The coarse rule integrates F_z only."""
+    rng = np.random.default_rng(3)
+    n = 24
+    load, slip = rng.uniform(10, 80, n), rng.uniform(-0.9, 0.9, n)
+    beta = np.radians(rng.uniform(-30, 30, n))
+    out = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, beta)
+    assert np.all(np.asarray(out.num_steps) == 1)
+    coarse = tj.kernels.contact_integrals(
+        REGOLITH, PAPER_WHEEL, out.sinkage, slip, beta, tj.EARTH, normal_only=True, coarse=True
+    )["normal_force"]
+    soil = ref_soil("ishigami2006-regolith")
+    theirs = [
+        ref.normal_force(soil, 0.09, 0.11, h, s, b) for h, s, b in zip(out.sinkage, slip, beta)
+    ]
+    np.testing.assert_allclose(coarse, theirs, rtol=2e-6)
+    with pytest.raises(ValueError, match="normal_only=True"):
+        tj.kernels.contact_integrals(REGOLITH, PAPER_WHEEL, 0.01, 0.2, 0.1, tj.EARTH, coarse=True)
