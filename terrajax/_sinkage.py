@@ -58,6 +58,7 @@ References:
 
 from __future__ import annotations
 
+import math
 
 import jax
 from jax.ad_checkpoint import checkpoint_name
@@ -141,17 +142,17 @@ def _closed_form_start(soil, wheel, load, slip):
     modulus = soil.kc / b + soil.kphi
     a = soil.a0 + soil.a1 * slip
     v = (n + 1.0) / (n + 2.0)
-    integral = (1.0 - a) ** (n + 1.0) * (2.0 - (1.0 - a) * v) ** n / (n + 1.0)
-    coeff = (
-        b
-        * modulus
-        * r ** (n + 1.0)
-        * 2.0 ** (-n)
-        * (1.0 + jnp.sqrt(soil.lam))
-        / (1.0 - a)
-        * integral
+    # In logs: per state two logs and an exp instead of five powers (x**y is
+    # XLA's dearest elementwise op, ~17 ns).
+    log_r, log_rest = jnp.log(r), jnp.log(1.0 - a)
+    log_coeff = (
+        jnp.log(b * modulus * (1.0 + jnp.sqrt(soil.lam)) / (n + 1.0))
+        + (n + 1.0) * log_r
+        - n * math.log(2.0)
+        + n * log_rest
+        + n * jnp.log(2.0 - (1.0 - a) * v)
     )
-    h0 = 0.5 * r * (load / coeff) ** (1.0 / (n + 0.5))
+    h0 = 0.5 * r * jnp.exp((jnp.log(load) - log_coeff) / (n + 0.5))
     return jnp.clip(h0, 1e-9 * r, 0.9 * r)
 
 
