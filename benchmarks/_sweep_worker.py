@@ -52,7 +52,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", type=int, required=True)
     ap.add_argument("--dtype", choices=("float32", "float64"), default="float64")
-    ap.add_argument("--chunk", type=int, default=4096)
+    ap.add_argument("--chunk", type=int, default=None, help="default: tj.CHUNK_STATES")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--devices", type=int, default=None)
     args = ap.parse_args(argv)
@@ -75,7 +75,7 @@ def main(argv=None) -> dict:
         slip_angle=np.linspace(0.0, np.deg2rad(30.0), nb),
     )
     ndev = jax.local_device_count() if args.devices is None else args.devices
-    chunk = int(max(1, min(args.chunk, -(-args.size // ndev))))
+    chunk = int(max(1, min(args.chunk or tj.CHUNK_STATES, -(-args.size // ndev))))
     dtype = jnp.result_type(float)
     rss_before_kb = _status_kb("VmRSS")
 

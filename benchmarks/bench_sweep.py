@@ -67,7 +67,10 @@ def run(
         top = (6 if quick else 8) if gpu else (4 if quick else 6)
         sizes = [10**k for k in range(3, top + 1)]
     dtype = dtype or ("float32" if gpu else "float64")
-    chunk = chunk or (2**20 if gpu else 4096)
+    if not chunk:
+        from terrajax import CHUNK_STATES  # the library's default on a CPU
+
+        chunk = 2**20 if gpu else CHUNK_STATES
     start = time.perf_counter()
     records, skipped = [], []
     for size in sizes:

@@ -20,7 +20,9 @@ __all__ = ["CHUNK_STATES", "SINKAGE_NAME", "map_over_blocks", "recompute_in_reve
 #: threads), 7.74e5 states/s against 7.32e5 at 4096 and 7.67e5 at 512; one
 #: core 4.03e5 against 3.87e5; a 1e6-point `tj.sweep` 1.28 against 1.31 s.
 #: One compiled call over both cores (XLA splitting each fusion over them)
-#: prefers larger blocks: 1878 against 1717 ns/state at 4096 (65 536 states).
+#: prefers larger blocks: 1878 against 1717 ns/state at 4096 (65 536 states;
+#: at the head of session 15, after the coarse-then-fine solve: 1544 against
+#: 1329, and 1273 at 8192).
 CHUNK_STATES = 1024
 
 

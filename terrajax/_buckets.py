@@ -26,15 +26,20 @@ import numpy as np
 
 from ._jit import is_top_level
 from ._params import is_concrete
-from ._threads import PARALLEL_MIN_PART_BLOCKS, batch_threads, in_threads
+from ._threads import PARALLEL_MIN_PART_STATES, batch_threads, in_threads
 
-__all__ = ["SMALL_BUCKETS", "bucket_size", "run_bucketed"]
+__all__ = ["BUCKET_STATES", "SMALL_BUCKETS", "bucket_size", "run_bucketed"]
 
-#: Padded sizes of batches up to one block of the kernel (the last entry);
+#: The step of large batches' padded sizes and of their parts, in states: a
+#: whole number of the kernel's blocks (`CHUNK_STATES`), fixed apart from them
+#: so that a smaller block does not multiply the compiled shapes (at blocks
+#: of 1024, sizes 1-40 000 on 2 threads compiled 21 shapes instead of 7).
+BUCKET_STATES = 4096
+#: Padded sizes of batches up to one bucket step (below `BUCKET_STATES`);
 #: evaluating 256 states costs milliseconds, compiling once more seconds.
 SMALL_BUCKETS = (256, 2048)
-#: Above one block, the block count is rounded up to a power of two up to
-#: this many blocks (at most twice the work), then to a whole block (at most
+#: Above one step, the step count is rounded up to a power of two up to
+#: this many steps (at most twice the work), then to a whole step (at most
 #: 1/8 more): large batches are dominated by evaluation, not compilation.
 _POWER_OF_TWO_BLOCKS = 8
 
@@ -44,7 +49,8 @@ def bucket_size(size: int, block: int = SMALL_BUCKETS[-1]) -> int:
 
     Args:
         size: Number of states (>= 1).
-        block: States per block of the kernel (`CHUNK_STATES`).
+        block: The step of large sizes, states (`BUCKET_STATES` for the
+            wheel kernels: a multiple of their blocks).
 
     Returns:
         The smallest of `SMALL_BUCKETS` (capped at `block`) that holds
@@ -61,12 +67,13 @@ def bucket_size(size: int, block: int = SMALL_BUCKETS[-1]) -> int:
     return blocks * block
 
 
-def _parts(blocks: int) -> int:
-    """Parts a padded batch of `blocks` blocks runs in (`terrajax._threads`): at most
-    one per thread and at least `PARALLEL_MIN_PART_BLOCKS` blocks each; of those,
-    the count with the fewest blocks per part, then the least padding to equal
-    parts (on 2 threads an odd count gains one block)."""
-    most = min(batch_threads(), blocks // PARALLEL_MIN_PART_BLOCKS)
+def _parts(blocks: int, block: int) -> int:
+    """Parts a padded batch of `blocks` steps of `block` states runs in
+    (`terrajax._threads`): at most one per thread and at least
+    `PARALLEL_MIN_PART_STATES` states each; of those, the count with the fewest
+    steps per part, then the least padding to equal parts (on 2 threads an odd
+    count gains one step)."""
+    most = min(batch_threads(), blocks * block // PARALLEL_MIN_PART_STATES)
     if most < 2:
         return 1
     # The fewest blocks per part (the wall time) first, then the least padding.
@@ -140,7 +147,7 @@ def run_bucketed(
     shape = tuple(shape)
     size = math.prod(shape)
     bucket = bucket_size(size, block)
-    parts = _parts(bucket // block) if is_top_level() else 1  # traced by a caller: one call
+    parts = _parts(bucket // block, block) if is_top_level() else 1  # traced by a caller: one call
     if parts > 1:  # equal parts: one compilation
         bucket = -(-bucket // (parts * block)) * parts * block
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(args))

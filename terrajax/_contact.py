@@ -42,14 +42,14 @@ References:
 
 from __future__ import annotations
 
-import math
 
 import jax
 import jax.numpy as jnp
 
 from ._angles import contact_angles, slip_kinematics
 from ._breakpoints import jx_crossings, sorted_descending
-from ._fastmath import fast_log, sin_versine
+from ._fastmath import sin_versine
+from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, stress_exponent
 from ._params import Soil, Wheel
 from ._rules import panel_rules
 
@@ -78,64 +78,6 @@ REFERENCE_NODES = 24
 
 #: Shear boundary-layer panel width, in e-folding widths of the shear factor.
 LAYER_WIDTHS = 6.0
-#: log(sigma) - log(modulus) where the depth is not positive: exp gives 0
-#: (finite in float32, so that its gradient is 0 * finite = 0).
-NO_STRESS = -1e30
-
-
-def _shear_factor(a, scale, locked, shared=False):
-    """sign(j) (1 - exp(-|j|/k)) for j/k = a * scale, with slope 1 at j = 0.
-
-    The sign is a constant per branch (no derivative), so d/dj at j = 0 is the
-    true 1/k: the plain sign/abs form gives 0 there, which would zero
-    dF_y/dbeta at beta = 0. `exp` (not `expm1`) suffices: the factor's
-    absolute error stays at rounding, and it is multiplied by a bounded
-    shear strength. For a locked wheel (scale infinite) the limit sign(a)
-    is returned.
-
-    `shared`: the factor feeds several force sums. It is then divided by its
-    sign instead of multiplied (the same value exactly): XLA:CPU writes a
-    division's result to memory for all its consumers, where the product,
-    cheap to recompute, was recomputed in each sum together with the node's
-    angles and j. All four forces: 903 -> 800 ns/state with the stress law's
-    exp made last as well (`_contact_integrals`; one core, best of 50 calls of
-    4096 states, session 15).
-    """
-    x = a * scale
-    sgn = jnp.where(x >= 0, 1.0, -1.0).astype(x.dtype)
-    decay = jnp.where(locked & (a != 0), 0.0, jnp.exp(-sgn * x))
-    return (1.0 - decay) / sgn if shared else sgn * (1.0 - decay)
-
-
-# --------------------------------------------------------------------------
-# Integrals (SPEC §4-§5).
-
-
-def _bulldozing_coefficients(phi):
-    x_c = math.pi / 4.0 - 0.5 * phi
-    cot = 1.0 / jnp.tan(x_c)
-    d1 = cot + jnp.tan(x_c + phi)
-    d2 = cot + cot**2 * jnp.tan(phi)
-    return d1, d2
-
-
-def stress_exponent(soil: Soil, slip):
-    """Exponent of the stress law, n + n1 |s| + n1_skid max(-s, 0) (-).
-
-    Slip-sinkage (Ding et al. 2014) and skid-sinkage (`Soil.n1_skid`). |s| is
-    a double `where` with derivative 0 at s = 0 (n1 |s| is even in s, its
-    one-sided slopes are +-n1); max(-s, 0) = (|s| - s)/2 then has slope
-    -1/2 there, the mean of its one-sided slopes.
-    """
-    moving = slip != 0
-    abs_slip = jnp.where(moving, jnp.abs(jnp.where(moving, slip, 1.0)), 0.0)
-    return soil.n + soil.n1 * abs_slip + soil.n1_skid * (0.5 * (abs_slip - slip))
-
-
-def _safe_log(x, floor, reference_grade):
-    """log(x) for x > 0 with a finite value and zero gradient elsewhere."""
-    positive = x > floor
-    return positive, fast_log(jnp.where(positive, x, 1.0), reference_grade)
 
 
 def _contact_integrals(
@@ -166,7 +108,11 @@ def _contact_integrals(
         slip: s in [-1, 1].
         slip_angle: beta, rad.
         gravity: m/s^2.
-        nodes: Gauss-Legendre nodes per panel (static).
+        nodes: Gauss-Legendre nodes per panel (static). Also picks the
+            per-node polynomials (`terrajax._fastmath`): the reference grade's
+            from `REFERENCE_NODES` on, else the default level's (they move
+            the forces by up to ~2e-9 of the load), so more nodes below
+            `REFERENCE_NODES` buy no accuracy beyond that.
         normal_only: compute F_z alone (the sinkage solve needs nothing else).
         concatenate_panels: sum the forces over the rear and front panels
             concatenated into one (state, panel, node) array (static), not over
@@ -175,7 +121,10 @@ def _contact_integrals(
             derivative rule passes True.
         coarse: F_z alone (with `normal_only`) on two panels, [theta_r,
             theta_m] and [theta_m, theta_f], with the graded rules of the
-            singular ends (static): the sinkage solve's first iterations.
+            singular ends and not the skid reversal's (static): the sinkage
+            solve's first phase. At neither level's accuracy: 8e-7 relative
+            on the benchmark's states, up to 1.3e-2 on the contract's
+            envelope (near-locked wheels, thin shear layers).
 
     Returns:
         dict with normal_force, and unless `normal_only` also drawbar_pull,
@@ -314,7 +263,7 @@ def _contact_integrals(
     rb = r * b
     rb_c = col(rb)
     if not normal_only:
-        d1, d2 = _bulldozing_coefficients(soil.phi)
+        d1, d2 = bulldozing_coefficients(soil.phi)
         scale_y = col(w / k_y)
         shear_y = col(r * jnp.where(driving, 1.0 - slip, 1.0) * tan_beta)
         bull_c, bull_g = col(d1 * soil.c), col(0.5 * d1 * d2 * soil.rho * gravity)
@@ -322,9 +271,9 @@ def _contact_integrals(
 
     def stress(sin_d, vers):
         """sigma where theta_f - theta_e has sine `sin_d` and versine `vers`."""
-        positive, log_depth = _safe_log(rn * (sf * sin_d - cf * vers), floor, grade)
+        positive, log_depth = safe_log(rn * (sf * sin_d - cf * vers), floor, grade)
         # exp last (it gives the 0 where the depth is not positive): XLA:CPU
-        # writes sigma to memory once for the four force sums (`_shear_factor`).
+        # writes sigma to memory once for the four force sums (`terrajax._laws.shear_factor`).
         return jnp.exp(log_modulus + jnp.where(positive, n_exp * log_depth, NO_STRESS))
 
     def panel_sums(arc, sin_d, vers, sigma, weight):
@@ -339,13 +288,13 @@ def _contact_integrals(
         )
         a_x = rn * jnp.where(drive, rho_c * arc - creep * chord, braking)
         strength = cohesion + sigma * tan_phi
-        tau_x = strength * _shear_factor(a_x, scale_x, locked_c, shared=not normal_only)
+        tau_x = strength * shear_factor(a_x, scale_x, locked_c, shared=not normal_only)
         out = {"normal_force": jnp.sum(weight * (tau_x * sin_t + sigma * cos_t), axis=(-2, -1))}
         if normal_only:
             return out
         out["drawbar_pull"] = jnp.sum(weight * (tau_x * cos_t - sigma * sin_t), axis=(-2, -1))
         out["torque"] = jnp.sum(weight * tau_x, axis=(-2, -1))
-        tau_y = strength * _shear_factor(shear_y * arc, scale_y, locked_c)
+        tau_y = strength * shear_factor(shear_y * arc, scale_y, locked_c)
         depth = rn * cos_diff  # geometric depth h(theta)
         bulldozing = depth * (bull_c + bull_g * depth)
         lateral = rb_c * tau_y + sign_beta * bulldozing * (rn - depth * cos_t)

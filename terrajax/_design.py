@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._buckets import run_bucketed
+from ._buckets import BUCKET_STATES, run_bucketed
 from ._climb import straight_limits
 from ._contact import DEFAULT_NODES
 from ._gravity import EARTH
@@ -25,7 +25,6 @@ from ._limits import LIMITS, max_slope, max_slope_climbing_jit
 from ._operating_point import unchecked_operating_point
 from ._params import Soil, Wheel
 from ._rover import Rover
-from ._blocks import CHUNK_STATES
 from ._sinkage import wheel_forces_jit
 from ._slope_result import combine_limits
 
@@ -96,7 +95,7 @@ def traction_efficiency(
     # function's compilations), then a small compiled post-processing; it used
     # to run the kernel op by op (~4 s a call).
     args = (soil, wheel, load_b, slip_b, beta_b, gravity)
-    f = run_bucketed(wheel_forces_jit, args, (2, 3, 4), load_b.shape, CHUNK_STATES, nodes)
+    f = run_bucketed(wheel_forces_jit, args, (2, 3, 4), load_b.shape, BUCKET_STATES, nodes)
     return _traction_efficiency_jit(wheel, slips, f)
 
 

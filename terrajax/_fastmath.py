@@ -18,7 +18,7 @@ terms each, the log with 4 and one reciprocal step (errors 1.7e-11, 2.2e-10
 and 5.4e-9, stated below): they move the forces by at most 2.1e-9 of the load
 against its 1e-7 (3000 random states of the contract's envelope, 24 nodes per
 panel, against the reference polynomials), and made one F_z 10 % and all four
-forces 8 % faster (one core, best of 100 calls of 4096 states, session 15). Minimax
+forces 6 % faster (one core, best of 100 calls of 4096 states, session 15). Minimax
 coefficients in place of Taylor's (session 14) take one term fewer for the
 sine, two for the cosine and two for the log: one F_z 6 % faster, all four
 forces 6 % (one core, best of 200 calls of 4096 states). Their errors are

@@ -31,7 +31,9 @@ class WheelForces(NamedTuple):
         theta_r: Exit angle, rad (<= 0).
         theta_m: Angle of maximum normal stress, rad.
         status: int32 `RESULTS` code per state.
-        num_steps: Newton iterations of the sinkage solve (0 when given h).
+        num_steps: Fine-quadrature evaluations of the sinkage solve (usually
+            1, after 2-3 of its coarse phase, which are not counted; 0 when
+            given h).
     """
 
     drawbar_pull: jax.Array

@@ -66,8 +66,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._blocks import CHUNK_STATES, SINKAGE_NAME, map_over_blocks
-from ._buckets import run_bucketed
-from ._contact import DEFAULT_NODES, REFERENCE_NODES, contact_integrals, stress_exponent
+from ._buckets import BUCKET_STATES, run_bucketed
+from ._contact import DEFAULT_NODES, REFERENCE_NODES, contact_integrals
+from ._laws import stress_exponent
 from ._forces import WheelForces, empty_forces
 from ._jit import jit
 from ._params import Soil, Wheel, is_concrete
@@ -365,7 +366,7 @@ def wheel_forces(
         return empty_forces(shape, jnp.result_type(load, slip, slip_angle, float))
     # Concrete batches run padded to a few sizes (one compilation each).
     args = (soil, wheel, load, slip, slip_angle, gravity)
-    out = run_bucketed(wheel_forces_jit, args, (2, 3, 4), shape, CHUNK_STATES, nodes)
+    out = run_bucketed(wheel_forces_jit, args, (2, 3, 4), shape, BUCKET_STATES, nodes)
     if throw and is_concrete(out.status):
         status = np.asarray(out.status)
         bad = status != RESULTS.successful

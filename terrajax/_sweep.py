@@ -26,7 +26,7 @@ from ._gravity import EARTH
 from ._params import Soil, Wheel, is_concrete
 from ._blocks import CHUNK_STATES, recompute_in_reverse
 from ._sinkage import unchecked_wheel_forces as _wheel_forces
-from ._threads import PARALLEL_MIN_PART_BLOCKS, batch_threads, in_threads
+from ._threads import batch_threads, in_threads
 
 __all__ = ["Sweep", "sweep"]
 
@@ -149,6 +149,9 @@ def _reshape_donated(outs, sizes):
     return tuple(o.reshape(sizes) for o in outs)
 
 
+#: Chunks per part of a sweep run in parts, at least (its parts always compile
+#: for throughput: `_sweep_part_jit` has no latency tier).
+MIN_PART_CHUNKS = 2
 #: Points per part of a sweep run in parts, at most (rounded to whole chunks):
 #: memory beyond the output is the parts in flight, one per thread (about
 #: 10 MiB each in float64).
@@ -279,7 +282,7 @@ def sweep(
     if (
         num_devices == 1
         and threads > 1
-        and total >= threads * PARALLEL_MIN_PART_BLOCKS * chunk
+        and total >= threads * MIN_PART_CHUNKS * chunk
         and is_top_level()
         and is_concrete((soil, wheel, gravity))
     ):

@@ -11,7 +11,7 @@ several threads, give each core a whole part: measured in session 13 on the
 `wheel_forces`, `forces_at_sinkage` (`terrajax._buckets`) and `sweep`
 (`terrajax._sweep`) split a batch only when eager (a caller's trace stages
 one call), on a CPU, and only into parts of at least
-`PARALLEL_MIN_PART_BLOCKS` blocks, which compile for throughput. Measured:
+`PARALLEL_MIN_PART_STATES` states, which compile for throughput. Measured:
 `sweep` of 200 000 points 3.2e5 -> 4.5e5 points/s (one core 2.4e5).
 """
 
@@ -26,7 +26,7 @@ from concurrent.futures import ThreadPoolExecutor
 import jax
 
 __all__ = [
-    "PARALLEL_MIN_PART_BLOCKS",
+    "PARALLEL_MIN_PART_STATES",
     "set_batch_threads",
     "batch_threads",
     "usable_cores",
@@ -34,10 +34,12 @@ __all__ = [
     "in_threads",
 ]
 
-#: A batch runs in parts only when each part holds at least this many blocks
-#: (`CHUNK_STATES`): a part of one block would be compiled for latency
-#: (`LATENCY_MAX_ELEMENTS` is one block) and gain little.
-PARALLEL_MIN_PART_BLOCKS = 2
+#: A batch runs in parts only when each part holds at least this many states:
+#: twice `LATENCY_MAX_ELEMENTS`, so that no part is compiled for latency (a
+#: part at or below it would run the -O0 program of the first calls) and each
+#: gains more than the thread costs. Counted in states, not in blocks of the
+#: kernel (`CHUNK_STATES`, 4096 before session 15, now 1024).
+PARALLEL_MIN_PART_STATES = 8192
 
 _THREADS: list[int | None] = [None]
 _POOLS: dict[int, ThreadPoolExecutor] = {}
@@ -114,11 +116,11 @@ def set_batch_threads(threads: int | None) -> int | None:
     """How many threads a large concrete batch of `wheel_forces`, `forces_at_sinkage`
     or `sweep` runs on.
 
-    A padded batch of at least ``2 * PARALLEL_MIN_PART_BLOCKS`` blocks (of
-    `CHUNK_STATES` states) runs in equal parts of at least
-    `PARALLEL_MIN_PART_BLOCKS` blocks, at most `threads` of them, each a call of
-    the same compiled kernel from a pool of threads, on a CPU only (a sweep:
-    from ``threads * PARALLEL_MIN_PART_BLOCKS`` chunks on, a multiple of
+    A padded batch of at least ``2 * PARALLEL_MIN_PART_STATES`` states runs in
+    equal parts of whole buckets (`terrajax._buckets.BUCKET_STATES`) of at
+    least `PARALLEL_MIN_PART_STATES` states, at most `threads` of them, each a
+    call of the same compiled kernel from a pool of threads, on a CPU only (a
+    sweep: from ``threads * MIN_PART_CHUNKS`` chunks on, a multiple of
     `threads` parts of at most `PART_POINTS` points). Each state's results are those of one call, to
     rounding where a part's shape compiles differently (tested: equal to
     1e-13 relative; a sweep's parts bitwise). Calls traced by a caller's

@@ -42,7 +42,7 @@ def test_large_batches_run_in_parts_with_the_same_results(threads, monkeypatch):
     thread): float32 inside an enable_x64(False) block, as one call there."""
     split = _spy(monkeypatch, _buckets, "_run_in_parts")
     rng = np.random.default_rng(12)
-    n = 8 * tj.CHUNK_STATES + 123  # 16 blocks padded: 2 parts of 8, 3 of 6 (18 padded)
+    n = 8 * _buckets.BUCKET_STATES + 123  # 9 steps: 2 parts of 5 (10 padded), 3 of 3
     load, slip, beta = rng.uniform(10, 80, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
     soil = REGOLITH.replace(c=rng.uniform(500.0, 1500.0, n))
     load[n - 5] = 1e6  # beyond capacity, in the last part
@@ -75,7 +75,7 @@ def test_a_traced_batch_is_one_call(threads, monkeypatch):
     parts at trace time (the parts' threads would run outside the trace)."""
     split = _spy(monkeypatch, _buckets, "_run_in_parts")
     threads(2)
-    n = 4 * tj.CHUNK_STATES
+    n = 4 * _buckets.BUCKET_STATES
     load, slip = np.full(n, 40.0), np.linspace(-0.9, 0.9, n)
 
     @jax.jit
@@ -115,7 +115,7 @@ def test_parts_inside_parts_run_in_order(threads):
     batch of its own) runs that inner work in order instead of waiting on the busy
     pool: every inner batch completes, with the one-call results."""
     threads(2)
-    n = 4 * tj.CHUNK_STATES
+    n = 4 * _buckets.BUCKET_STATES
     slip = np.linspace(-0.9, 0.9, n)
 
     def batch(load):

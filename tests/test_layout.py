@@ -38,7 +38,8 @@ WHITE_BOX = {
     ("tests/test_fit_design.py", "fitting._options"): "how the default plan fills the open options",
     ("tests/test_fit_design.py", "fitting._core"): "the winner rule of the multi-start loop "
     "on a two-minimum objective",
-    ("tests/test_batch_threads.py", "terrajax._buckets"): "that a batch ran in parts",
+    ("tests/test_batch_threads.py", "terrajax._buckets"): "that a batch ran in parts; "
+    "its bucket step",
     ("tests/test_batch_threads.py", "terrajax._sweep"): "that a sweep ran in parts",
     ("tests/test_batch_threads.py", "terrajax._threads"): "the cgroup quota on a fake tree",
     ("tests/test_fit.py", "fitting._synth"): "shrinks the piece size to test pieces",

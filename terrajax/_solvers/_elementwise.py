@@ -31,8 +31,9 @@ def safeguarded_secant(
     (the step is still taken where it stays in the bracket). The first step,
     on `slope0` alone, is trusted from |r| <= `first_trusted` (0: never): a
     step on a slope of relative error e leaves about e |r| + C r^2, so pass
-    ~ trusted^2 / e where `slope0` is known to e (e.g. from a solve of a
-    nearby function).
+    ~ C trusted^2 / e where `slope0` is known to e (e.g. from a solve of a
+    nearby function), C the secant rule's constant (~0.02 for the sinkage):
+    the step then leaves what a trusted secant step does.
 
     Values only: no derivative pass, so f is traced once and a step costs
     one evaluation (two value evaluations cost about what one with its JVP
@@ -48,7 +49,9 @@ def safeguarded_secant(
         max_steps: Evaluation budget per state.
         first_trusted: Residual from which the first step is trusted.
         return_slope: also return the slope of the last step, and whether
-            it was a secant of that step's two evaluations (static).
+            it was measured: a usable secant of that step's evaluations, the
+            step applied (not a bisection). Both are frozen once a state is
+            done (static).
 
     Returns:
         (y, converged, pinned, steps), and (slope, measured) if
@@ -81,7 +84,7 @@ def safeguarded_secant(
         # sinkage): stop here, keeping y where the step would leave the bracket
         # (a bisection fallback from a collapsed bracket would only move away).
         met = jnp.abs(value) <= 0.25 * trusted2
-        first = ~jnp.isfinite(r_prev)
+        first = k == 0
         small = met | (
             ok
             & jnp.where(first, jnp.abs(value) <= first_trusted, usable)
