@@ -158,87 +158,13 @@ def _contact_integrals(
     sin_t, vers_t = sin_versine(c_t, grade)
     chord_t = sin_f * vers_t + cos_f * sin_t  # sin(theta_f) - sin(theta_t)
     cos_t0 = cos_f + sin_f * sin_t - cos_f * vers_t  # cos(theta_t)
-    # Near theta_t (theta_f without skid reversal), |j_x| ~ r (theta_t - theta)
-    # |rho_s - kappa cos theta_t| and near theta_f |j_y| ~ r kappa (theta_f -
-    # theta) |tan beta|: the shear factors saturate within a few of these
-    # e-folding widths (very thin near a locked wheel).
-    kappa_cos = jnp.where(driving, rho_s - (1.0 - slip) * cos_f, (rho_s * q - cos_t0) * w)
-    rate = r * jnp.maximum(jnp.abs(kappa_cos), kappa * jnp.abs(tan_beta) * k_x / k_y)
-    # sin(theta_t) = sin(theta_f) - chord_t, exactly.
-    rear_cuts, front_root, has_front_root, has_rear_root = jx_crossings(
-        theta_f - c_t, theta_r, theta_m, sin_f - chord_t, rho_s * q, driving
-    )
-    # Front cuts, as offsets from theta_f: one at a few e-folding widths of the
-    # shear layer, one at the j_x crossing or else geometrically between the
-    # layer cut and theta_m, so panel widths grow by a bounded ratio.
-    layer_cut = jnp.clip(LAYER_WIDTHS * k_x / jnp.maximum(rate, 1e-30), 1e-3 * span, 0.25 * span)
-    ratio = jnp.cbrt(span / layer_cut)
-    g1, g2 = layer_cut * ratio, layer_cut * ratio * ratio
-    root_cut = theta_f - front_root
-    # Replace the geometric cut nearest the root (in log distance) by the root.
-    use1 = has_front_root & (
-        jnp.maximum(root_cut / g1, g1 / root_cut) < jnp.maximum(root_cut / g2, g2 / root_cut)
-    )
-    use2 = has_front_root & ~use1
-    g1 = jnp.where(use1, root_cut, g1)
-    g2 = jnp.where(use2, root_cut, g2)
-    # With a skid reversal the cuts are: theta_t (the kink of j_x), the rear
-    # zone's layer below it or its j_x root, and a thin layer at theta_f (j_y).
-    # A layer that reaches past theta_m (theta_t near theta_m) is cut in the
-    # rear region instead, where its rear cuts are not j_x roots.
-    reversal = c_t > 0
-    below_t = c_t + layer_cut
-    overflow = reversal & (below_t > span) & ~has_front_root
-    g1 = jnp.where(reversal, c_t, g1)
-    g2 = jnp.where(
-        reversal,
-        jnp.where(
-            has_front_root, root_cut, jnp.where(overflow, jnp.sqrt(layer_cut * c_t), below_t)
-        ),
-        g2,
-    )
-    layer_cut = jnp.where(reversal, jnp.minimum(layer_cut, 0.5 * c_t), layer_cut)
-    # Graded like the front: the layer's cut, then geometrically towards theta_r.
-    rear_span = theta_m - theta_r
-    excess = jnp.clip(below_t - span, 1e-3 * rear_span, 0.25 * rear_span)
-    move = overflow & ~has_rear_root
-    rear_cuts = jax.lax.stop_gradient(
-        (
-            jnp.where(move, theta_m - jnp.sqrt(excess * rear_span), rear_cuts[0]),
-            jnp.where(move, theta_m - excess, rear_cuts[1]),
-        )
-    )
-    # Offsets from theta_f, decreasing: the front panels' inner edges. The
-    # integrand is continuous at every cut but theta_t of a locked wheel, where
-    # the shear factor jumps from -1 to +1: that cut keeps its gradient, so the
-    # moving panel edge carries the jump's share of the derivative.
-    g1 = jnp.where(reversal, c_t, jax.lax.stop_gradient(g1))
-    layer_cut, g2 = jax.lax.stop_gradient((layer_cut, g2))
-    cuts = jnp.stack(sorted_descending(*jnp.broadcast_arrays(layer_cut, g1, g2)), -1)
-
     dtype = jnp.result_type(theta_f)
 
     def col(x):  # a per-state value against the (panel, node) axes
         return jnp.asarray(x)[..., None, None]
 
-    # Per state: the reversal rule where theta_t is a cut, else the paper rule.
-    paper_rule, reversal_rule = (panel_rules(nodes, rev) for rev in (False, True))
-    u_r, w_r, u_f, w_f = (
-        jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
-        for a, b in zip(paper_rule, reversal_rule)
-    )
-
-    # Panels as arc = theta_f - theta = start - width * S(u), and (rear only)
-    # the stress law's offset theta_f - theta_e = (theta - theta_r) (theta_f -
-    # theta_m) / (theta_m - theta_r) = eq_start + eq_width * S(u).
-    rear = jnp.stack(jnp.broadcast_arrays(theta_r, *rear_cuts, theta_m), axis=-1)
-    rear = rear[..., None]
-    start_r, width_r = col(theta_f) - rear[..., :-1, :], rear[..., 1:, :] - rear[..., :-1, :]
-    ratio_eq = col((theta_f - theta_m) / (theta_m - theta_r))
-    eq_start, eq_width = (rear[..., :-1, :] - col(theta_r)) * ratio_eq, width_r * ratio_eq
-    front = jnp.concatenate([col(span), cuts[..., None], jnp.zeros_like(col(span))], axis=-2)
-    start_f, width_f = front[..., :-1, :], front[..., :-1, :] - front[..., 1:, :]
-    if coarse:  # one panel per region, graded at its singular end
+    paper_rule = panel_rules(nodes, False)
+    if coarse:  # one panel per region, graded at its singular end; no cuts
         if not normal_only:
             raise ValueError("coarse=True integrates F_z alone: pass normal_only=True")
         start_r, width_r = col(theta_f - theta_r), col(theta_m - theta_r)
@@ -246,6 +172,83 @@ def _contact_integrals(
         start_f = width_f = col(span)
         u_r, w_r = (jnp.asarray(x[:1], dtype) for x in paper_rule[:2])
         u_f, w_f = (jnp.asarray(x[3:], dtype) for x in paper_rule[2:])
+    else:
+        # Near theta_t (theta_f without skid reversal), |j_x| ~ r (theta_t - theta)
+        # |rho_s - kappa cos theta_t| and near theta_f |j_y| ~ r kappa (theta_f -
+        # theta) |tan beta|: the shear factors saturate within a few of these
+        # e-folding widths (very thin near a locked wheel).
+        kappa_cos = jnp.where(driving, rho_s - (1.0 - slip) * cos_f, (rho_s * q - cos_t0) * w)
+        rate = r * jnp.maximum(jnp.abs(kappa_cos), kappa * jnp.abs(tan_beta) * k_x / k_y)
+        # sin(theta_t) = sin(theta_f) - chord_t, exactly.
+        rear_cuts, front_root, has_front_root, has_rear_root = jx_crossings(
+            theta_f - c_t, theta_r, theta_m, sin_f - chord_t, rho_s * q, driving
+        )
+        # Front cuts, as offsets from theta_f: one at a few e-folding widths of the
+        # shear layer, one at the j_x crossing or else geometrically between the
+        # layer cut and theta_m, so panel widths grow by a bounded ratio.
+        layer_cut = jnp.clip(
+            LAYER_WIDTHS * k_x / jnp.maximum(rate, 1e-30), 1e-3 * span, 0.25 * span
+        )
+        ratio = jnp.cbrt(span / layer_cut)
+        g1, g2 = layer_cut * ratio, layer_cut * ratio * ratio
+        root_cut = theta_f - front_root
+        # Replace the geometric cut nearest the root (in log distance) by the root.
+        use1 = has_front_root & (
+            jnp.maximum(root_cut / g1, g1 / root_cut) < jnp.maximum(root_cut / g2, g2 / root_cut)
+        )
+        use2 = has_front_root & ~use1
+        g1 = jnp.where(use1, root_cut, g1)
+        g2 = jnp.where(use2, root_cut, g2)
+        # With a skid reversal the cuts are: theta_t (the kink of j_x), the rear
+        # zone's layer below it or its j_x root, and a thin layer at theta_f (j_y).
+        # A layer that reaches past theta_m (theta_t near theta_m) is cut in the
+        # rear region instead, where its rear cuts are not j_x roots.
+        reversal = c_t > 0
+        below_t = c_t + layer_cut
+        overflow = reversal & (below_t > span) & ~has_front_root
+        g1 = jnp.where(reversal, c_t, g1)
+        g2 = jnp.where(
+            reversal,
+            jnp.where(
+                has_front_root, root_cut, jnp.where(overflow, jnp.sqrt(layer_cut * c_t), below_t)
+            ),
+            g2,
+        )
+        layer_cut = jnp.where(reversal, jnp.minimum(layer_cut, 0.5 * c_t), layer_cut)
+        # Graded like the front: the layer's cut, then geometrically towards theta_r.
+        rear_span = theta_m - theta_r
+        excess = jnp.clip(below_t - span, 1e-3 * rear_span, 0.25 * rear_span)
+        move = overflow & ~has_rear_root
+        rear_cuts = jax.lax.stop_gradient(
+            (
+                jnp.where(move, theta_m - jnp.sqrt(excess * rear_span), rear_cuts[0]),
+                jnp.where(move, theta_m - excess, rear_cuts[1]),
+            )
+        )
+        # Offsets from theta_f, decreasing: the front panels' inner edges. The
+        # integrand is continuous at every cut but theta_t of a locked wheel, where
+        # the shear factor jumps from -1 to +1: that cut keeps its gradient, so the
+        # moving panel edge carries the jump's share of the derivative.
+        g1 = jnp.where(reversal, c_t, jax.lax.stop_gradient(g1))
+        layer_cut, g2 = jax.lax.stop_gradient((layer_cut, g2))
+        cuts = jnp.stack(sorted_descending(*jnp.broadcast_arrays(layer_cut, g1, g2)), -1)
+
+        # Per state: the reversal rule where theta_t is a cut, else the paper rule.
+        reversal_rule = panel_rules(nodes, True)
+        u_r, w_r, u_f, w_f = (
+            jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
+            for a, b in zip(paper_rule, reversal_rule)
+        )
+        # Panels as arc = theta_f - theta = start - width * S(u), and (rear
+        # only) the stress law's offset theta_f - theta_e = (theta - theta_r)
+        # (theta_f - theta_m) / (theta_m - theta_r) = eq_start + eq_width S(u).
+        rear = jnp.stack(jnp.broadcast_arrays(theta_r, *rear_cuts, theta_m), axis=-1)
+        rear = rear[..., None]
+        start_r, width_r = col(theta_f) - rear[..., :-1, :], rear[..., 1:, :] - rear[..., :-1, :]
+        ratio_eq = col((theta_f - theta_m) / (theta_m - theta_r))
+        eq_start, eq_width = (rear[..., :-1, :] - col(theta_r)) * ratio_eq, width_r * ratio_eq
+        front = jnp.concatenate([col(span), cuts[..., None], jnp.zeros_like(col(span))], axis=-2)
+        start_f, width_f = front[..., :-1, :], front[..., :-1, :] - front[..., 1:, :]
 
     sf, cf, rn = col(sin_f), col(cos_f), col(r)
     log_modulus = col(jnp.log(soil.kc / b + soil.kphi))

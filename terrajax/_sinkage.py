@@ -36,7 +36,8 @@ per state, one coarse 141, the solve 1019 (three fine evaluations before:
 ~1530), `wheel_forces` 1862. An earlier coarse predictor (the
 fine panels at 4 nodes each) saved an evaluation but no time: a row of 4
 nodes costs what a row of 8 does. The coarse F_z's traced copy makes XLA's
-compile of `wheel_forces` 9 % longer (1.45-1.52 -> 1.59-1.65 s).
+compile of `wheel_forces` 3 % longer (1.46-1.52 -> 1.52-1.54 s); it skips
+the fine panels' cuts (+9 % when they were traced and left unused).
 
 Derivatives come from the implicit function theorem at the root,
 dh = (dW - dF_z/dp dp)/(dF_z/dh), never from unrolling the iterations.
