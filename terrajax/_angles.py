@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ._fastmath import acos_one_minus
 from ._params import Soil, Wheel
 
 __all__ = ["contact_angles", "slip_kinematics"]
@@ -29,7 +30,7 @@ def _safe_half_angle(x):
     """
     positive = x > 0
     x_safe = jnp.where(positive, x, 1.0)
-    return jnp.where(positive, 2.0 * jnp.arcsin(jnp.sqrt(0.5 * x_safe)), 0.0)
+    return jnp.where(positive, acos_one_minus(x_safe), 0.0)
 
 
 def contact_angles(soil: Soil, wheel: Wheel, sinkage, slip):

@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._fastmath import sin_cos_bounded
+from ._fastmath import acos_one_minus, sin_cos_bounded
 
 __all__ = ["jx_crossings", "sorted_descending"]
 
@@ -51,7 +51,7 @@ def jx_crossings(theta_f, theta_r, theta_m, sin_f, q, driving, steps: int = 4):
         sin_t, cos_t = sin_cos_bounded(t)
         return q * (theta_f - t) - (sin_f - sin_t), cos_t - q
 
-    theta_star = jnp.arccos(jnp.clip(q, -1.0, 1.0))
+    theta_star = acos_one_minus(1.0 - jnp.clip(q, -1.0, 1.0))
 
     def bracketed_root(lo, hi, sign, x0):
         # sign * g is increasing on [lo, hi], with sign * g(lo) < 0 < sign * g(hi).

@@ -48,7 +48,7 @@ import jax.numpy as jnp
 
 from ._angles import contact_angles, slip_kinematics
 from ._breakpoints import jx_crossings, sorted_descending
-from ._fastmath import sin_versine
+from ._fastmath import fast_log, sin_versine
 from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, stress_exponent
 from ._params import Soil, Wheel
 from ._rules import panel_rules
@@ -189,13 +189,14 @@ def _contact_integrals(
         layer_cut = jnp.clip(
             LAYER_WIDTHS * k_x / jnp.maximum(rate, 1e-30), 1e-3 * span, 0.25 * span
         )
-        ratio = jnp.cbrt(span / layer_cut)
+        # The cube root by the polynomial log (XLA:CPU's cbrt is a scalar call,
+        # ~10 ns, in a loop that evaluates it once per stacked cut).
+        ratio = jnp.exp(jnp.log(span / layer_cut) / 3.0)
         g1, g2 = layer_cut * ratio, layer_cut * ratio * ratio
         root_cut = theta_f - front_root
-        # Replace the geometric cut nearest the root (in log distance) by the root.
-        use1 = has_front_root & (
-            jnp.maximum(root_cut / g1, g1 / root_cut) < jnp.maximum(root_cut / g2, g2 / root_cut)
-        )
+        # Replace the geometric cut nearest the root (in log distance) by the
+        # root: g1 is the nearer where root_cut^2 < g1 g2 = layer_cut span.
+        use1 = has_front_root & (root_cut * root_cut < layer_cut * span)
         use2 = has_front_root & ~use1
         g1 = jnp.where(use1, root_cut, g1)
         g2 = jnp.where(use2, root_cut, g2)

@@ -1,4 +1,4 @@
-"""Elementwise math for bounded arguments: polynomial sin/cos and a fast log.
+"""Elementwise math for bounded arguments: polynomial sin/cos, acos and a fast log.
 
 XLA:CPU's float64 `sin`/`cos` cost about 14 ns per element and `log` about
 8 ns, against about 0.1 ns for a fused multiply-add. Every angle in the
@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["sin_cos_bounded", "sin_versine", "fast_log"]
+__all__ = ["sin_cos_bounded", "sin_versine", "fast_log", "acos_one_minus"]
 
 
 def _grade(x, reference_grade: bool) -> str:
@@ -240,3 +240,63 @@ def fast_log(x, reference_grade: bool = True):
 def _fast_log_jvp(reference_grade, primals, tangents):
     (x,), (dx,) = primals, tangents
     return fast_log(x, reference_grade), dx / x
+
+
+# asin(a)/a as a minimax polynomial in t = a^2 on a in [0, 1/2] (as _SIN):
+# float64 12 terms, relative error 2.3e-16 (both levels: it runs once per state
+# and angle, not per node); float32 6 terms, 4.5e-9.
+_ASIN = {
+    "float64": (
+        0.9999999999999998,
+        0.1666666666669244,
+        0.07499999995184244,
+        0.044642860661965746,
+        0.03038181188917579,
+        0.02237509479407601,
+        0.01731176431798622,
+        0.014338741831376673,
+        0.009306690901034077,
+        0.01846475281025709,
+        -0.012045134035608567,
+        0.031760873691802416,
+    ),
+    "float32": (
+        0.9999999954822,
+        0.16666792194305016,
+        0.0749436796953004,
+        0.045557662686085985,
+        0.02382400665818646,
+        0.0426902776643545,
+    ),
+}
+
+
+@jax.custom_jvp
+def acos_one_minus(x):
+    """acos(1 - x) for x in (0, 2], by a polynomial arcsine (no libm call).
+
+    acos(1 - x) = 2 asin(z), z = sqrt(x/2); for z > 1/2 the reduction
+    asin z = pi/2 - 2 asin(sqrt((1 - z)/2)) keeps the polynomial's argument
+    in [0, 1/2]. XLA:CPU's float64 `asin` is a scalar call of about 11 ns
+    per element (an atan2 inside); the contact angles took two per F_z
+    evaluation, about a tenth of `wheel_forces`' time (session 16).
+
+    Args:
+        x: 1 - cos(theta), in (0, 2] (0 itself gives 0, with an infinite
+            derivative: callers guard it, `terrajax._angles`).
+
+    Returns:
+        theta in (0, pi], rad: float64 within a few ulp, float32 a few ulp.
+    """
+    grade = "float64" if jnp.result_type(x) == jnp.float64 else "float32"
+    z = jnp.sqrt(0.5 * x)
+    big = z > 0.5
+    a = jnp.where(big, jnp.sqrt(0.5 - 0.5 * z), z)
+    asin_a = a * _horner(a * a, _ASIN[grade])
+    return jnp.where(big, math.pi - 4.0 * asin_a, 2.0 * asin_a)
+
+
+@acos_one_minus.defjvp
+def _acos_one_minus_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return acos_one_minus(x), dx / jnp.sqrt(x * (2.0 - x))

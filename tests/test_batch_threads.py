@@ -79,14 +79,18 @@ def test_a_traced_batch_is_one_call(threads, monkeypatch):
     load, slip = np.full(n, 40.0), np.linspace(-0.9, 0.9, n)
 
     @jax.jit
-    def total_pull(angle):
-        return tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, angle).drawbar_pull.sum()
+    def pull(angle):
+        return tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, angle).drawbar_pull
 
-    traced = float(total_pull(0.1))
+    traced = pull(0.1)
     assert not split
     eager = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, 0.1).drawbar_pull
     assert split
-    assert traced == pytest.approx(float(np.sum(eager)), rel=1e-12)
+    # Two programs (one call, and bucketed parts) that round differently: where
+    # that flips a solve's stopping test, both still meet the default level, so
+    # they agree within twice its 1e-7 of the load (measured: 1.6e-8 at the
+    # suite's -O0 flags, 2e-15 at XLA's defaults).
+    np.testing.assert_allclose(traced, eager, rtol=0, atol=2e-7 * 40.0)
 
 
 def test_a_large_sweep_runs_in_parts_written_in_place(threads, monkeypatch):

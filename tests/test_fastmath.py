@@ -1,4 +1,4 @@
-"""The polynomial sin/cos and bit-split log against NumPy's libm (white box).
+"""The polynomial sin/cos/acos and bit-split log against NumPy's libm (white box).
 
 Every per-node transcendental of the contact kernel comes from
 `terrajax._fastmath`; the kernel's end-to-end accuracy tests cover them only
@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from terrajax._fastmath import fast_log, sin_cos_bounded, sin_versine
+from terrajax._fastmath import acos_one_minus, fast_log, sin_cos_bounded, sin_versine
 
 EPS64 = np.finfo(np.float64).eps
 EPS32 = np.finfo(np.float32).eps
@@ -110,3 +110,23 @@ def test_derivatives_are_the_exact_ones():
     np.testing.assert_array_equal(dv, sin_versine(2 * x)[0])
     y = jnp.geomspace(1e-3, 1e3, 31)
     np.testing.assert_allclose(jax.vmap(jax.grad(fast_log))(y), 1 / y, rtol=2 * EPS64)
+
+
+@pytest.mark.parametrize("dtype, eps", [(jnp.float64, EPS64), (jnp.float32, EPS32)])
+def test_acos_one_minus_over_its_range(dtype, eps):
+    # x = 1 - cos(theta) from the shallowest sinkage to theta = pi; the
+    # reduction's switch at x = 1/2 is on the grid. Relative to theta, against
+    # NumPy's 2 asin(sqrt(x/2)) of the rounded argument: the 12-term (float64)
+    # polynomial's 2.3e-16 plus a few roundings (4 ulp at most measured), the
+    # 6-term float32 one's 4.5e-9 likewise.
+    tiny = np.finfo(dtype).tiny
+    x = np.concatenate([np.geomspace(1e3 * tiny, 1e-3, 2001), np.linspace(1e-3, 1.99, 20001), [0.5]])
+    xd = jnp.asarray(x, dtype)
+    xr = np.asarray(xd, np.float64)
+    theta = np.asarray(jax.jit(acos_one_minus)(xd), np.float64)
+    exact = 2.0 * np.arcsin(np.sqrt(0.5 * xr))
+    assert (np.abs(theta - exact) / exact).max() <= 8 * eps
+    # The derivative is the exact one, 1/sin(theta) = 1/sqrt(x (2 - x)).
+    slope = jax.vmap(jax.grad(acos_one_minus))(jnp.asarray(x[x > 1e-200]))
+    exact_slope = 1.0 / np.sqrt(x[x > 1e-200] * (2.0 - x[x > 1e-200]))
+    np.testing.assert_allclose(slope, exact_slope, rtol=4 * EPS64)
