@@ -48,7 +48,7 @@ import jax.numpy as jnp
 
 from ._angles import contact_angles, slip_kinematics
 from ._breakpoints import jx_crossings, sorted_descending
-from ._fastmath import fast_log, sin_versine
+from ._fastmath import sin_versine
 from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, stress_exponent
 from ._params import Soil, Wheel
 from ._rules import panel_rules
@@ -189,8 +189,9 @@ def _contact_integrals(
         layer_cut = jnp.clip(
             LAYER_WIDTHS * k_x / jnp.maximum(rate, 1e-30), 1e-3 * span, 0.25 * span
         )
-        # The cube root by the polynomial log (XLA:CPU's cbrt is a scalar call,
-        # ~10 ns, in a loop that evaluates it once per stacked cut).
+        # The cube root as exp(log / 3), both vectorised by XLA:CPU; its cbrt is a
+        # scalar call (~10 ns), evaluated once per stacked cut (measured: one F_z
+        # 425 -> 391 ns/state; the polynomial log here was slower, 470).
         ratio = jnp.exp(jnp.log(span / layer_cut) / 3.0)
         g1, g2 = layer_cut * ratio, layer_cut * ratio * ratio
         root_cut = theta_f - front_root

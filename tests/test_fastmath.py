@@ -120,7 +120,9 @@ def test_acos_one_minus_over_its_range(dtype, eps):
     # polynomial's 2.3e-16 plus a few roundings (4 ulp at most measured), the
     # 6-term float32 one's 4.5e-9 likewise.
     tiny = np.finfo(dtype).tiny
-    x = np.concatenate([np.geomspace(1e3 * tiny, 1e-3, 2001), np.linspace(1e-3, 1.99, 20001), [0.5]])
+    x = np.concatenate(
+        [np.geomspace(1e3 * tiny, 1e-3, 2001), np.linspace(1e-3, 1.99, 20001), [0.5]]
+    )
     xd = jnp.asarray(x, dtype)
     xr = np.asarray(xd, np.float64)
     theta = np.asarray(jax.jit(acos_one_minus)(xd), np.float64)
