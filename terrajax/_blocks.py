@@ -31,6 +31,13 @@ def map_over_blocks(fn, arrays, statics, chunk):
 
     `arrays` is a pytree whose leaves broadcast together (scalars stay scalars
     and are closed over); outputs must be per-state arrays of that shape.
+
+    A scan whose carry holds the current block, the next one sliced into it at
+    the end of each step, rather than `lax.map`: XLA:CPU fuses `lax.map`'s
+    slice of the inputs into every consumer, and a fused dynamic slice left
+    the contact kernel's stacked panel cuts as scalar loops (read from the
+    carry they run vectorised). `tj.wheel_forces` on 65 536 states, one core,
+    one call: 1786-1820 -> 1716-1721 ns/state (session 16).
     """
     leaves, tree = jax.tree_util.tree_flatten(arrays)
     shape = jnp.broadcast_shapes(*(jnp.shape(x) for x in leaves))
@@ -54,7 +61,16 @@ def map_over_blocks(fn, arrays, statics, chunk):
         full = [next(it) if st else x for x, st in zip(leaves, is_state)]
         return fn(tree.unflatten(full), *statics)
 
-    out = jax.lax.map(recompute_in_reverse(one), mapped)
+    kernel = recompute_in_reverse(one)
+
+    def step(block, index):
+        # The next block's inputs are sliced into the carry, so the kernel reads
+        # a materialised block (see the docstring).
+        following = jnp.minimum(index + 1, blocks - 1)
+        ahead = [jax.lax.dynamic_index_in_dim(m, following, keepdims=False) for m in mapped]
+        return ahead, kernel(block)
+
+    _, out = jax.lax.scan(step, [m[0] for m in mapped], jnp.arange(blocks))
     return jax.tree_util.tree_map(lambda x: x.reshape(-1)[:size].reshape(shape), out)
 
 
