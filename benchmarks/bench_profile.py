@@ -40,12 +40,15 @@ COSTLY = (
     "sqrt",
     "div",
     "sign",
+    "fast_exp",
 )
 
 
 def _micro(dtype: str, n: int, repeats: int) -> dict[str, float]:
     import jax
     import jax.numpy as jnp
+
+    from terrajax.kernels import fast_exp
 
     x = jnp.asarray(np.random.default_rng(0).uniform(0.05, 0.95, n), dtype)
     y = x[::-1] + 0.5
@@ -64,6 +67,7 @@ def _micro(dtype: str, n: int, repeats: int) -> dict[str, float]:
         "sqrt": jnp.sqrt,
         "div": lambda v: v / y,
         "sign": jnp.sign,
+        "fast_exp": lambda v: fast_exp(v, False),  # terrajax's, at the default level
         "mul_add (reference)": lambda v: v * y + 1.0,
         "fused mul_add x32": _fused_chain(y),
     }
@@ -135,6 +139,18 @@ def _while_trips(closed, *args) -> list[int]:
     return trips
 
 
+#: The name scope of terrajax's polynomial exp (`terrajax/_fastmath.py`,
+#: FAST_EXP_SCOPE): its multiplies, adds and bit operations count as one
+#: "fast_exp" per element, beside XLA's "exp".
+_FAST_EXP_SCOPE = "terrajax_fast_exp"
+
+
+def _is_fast_exp(jaxpr) -> bool:
+    return bool(jaxpr.eqns) and all(
+        _FAST_EXP_SCOPE in str(e.source_info.name_stack) for e in jaxpr.eqns
+    )
+
+
 def _census(jaxpr, trips, mult: float = 1.0, counts=None) -> Counter:
     """Elements produced per primitive (per state), loops unrolled by trip count.
 
@@ -148,6 +164,9 @@ def _census(jaxpr, trips, mult: float = 1.0, counts=None) -> Counter:
         name = eqn.primitive.name
         sub = []
         m = mult
+        if name == "custom_jvp_call" and _is_fast_exp(eqn.params["call_jaxpr"].jaxpr):
+            counts["fast_exp"] += m * sum(int(np.prod(o.aval.shape)) for o in eqn.outvars)
+            continue
         if name == "scan":
             m = mult * eqn.params["length"]
             sub = [eqn.params["jaxpr"].jaxpr]

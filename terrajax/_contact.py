@@ -48,7 +48,7 @@ import jax.numpy as jnp
 
 from ._angles import contact_angles, slip_kinematics
 from ._breakpoints import jx_crossings, sorted_descending
-from ._fastmath import sin_versine
+from ._fastmath import fast_exp, sin_versine
 from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, stress_exponent
 from ._params import Soil, Wheel
 from ._rules import panel_rules
@@ -277,9 +277,14 @@ def _contact_integrals(
     def stress(sin_d, vers):
         """sigma where theta_f - theta_e has sine `sin_d` and versine `vers`."""
         positive, log_depth = safe_log(rn * (sf * sin_d - cf * vers), floor, grade)
-        # exp last (it gives the 0 where the depth is not positive): XLA:CPU
-        # writes sigma to memory once for the four force sums (`terrajax._laws.shear_factor`).
-        return jnp.exp(log_modulus + jnp.where(positive, n_exp * log_depth, NO_STRESS))
+        # exp last (it gives the 0 where the depth is not positive). For the four
+        # force sums XLA's exp: XLA:CPU writes its result to memory once for all
+        # of them (`terrajax._laws.shear_factor`), where the division-free
+        # `fast_exp`, cheap to recompute, had the whole stress law recomputed in
+        # each (all forces 715 against 673 ns/state). For F_z alone, `fast_exp`
+        # (one F_z 391 -> 373 ns/state; session 16, one core, 1024 states).
+        log_sigma = log_modulus + jnp.where(positive, n_exp * log_depth, NO_STRESS)
+        return fast_exp(log_sigma, grade) if normal_only else jnp.exp(log_sigma)
 
     def panel_sums(arc, sin_d, vers, sigma, weight):
         """The integrands of SPEC §5 at one node of every panel, summed over panels."""
@@ -293,13 +298,13 @@ def _contact_integrals(
         )
         a_x = rn * jnp.where(drive, rho_c * arc - creep * chord, braking)
         strength = cohesion + sigma * tan_phi
-        tau_x = strength * shear_factor(a_x, scale_x, locked_c, shared=not normal_only)
+        tau_x = strength * shear_factor(a_x, scale_x, locked_c, grade, shared=not normal_only)
         out = {"normal_force": jnp.sum(weight * (tau_x * sin_t + sigma * cos_t), axis=(-2, -1))}
         if normal_only:
             return out
         out["drawbar_pull"] = jnp.sum(weight * (tau_x * cos_t - sigma * sin_t), axis=(-2, -1))
         out["torque"] = jnp.sum(weight * tau_x, axis=(-2, -1))
-        tau_y = strength * shear_factor(shear_y * arc, scale_y, locked_c)
+        tau_y = strength * shear_factor(shear_y * arc, scale_y, locked_c, grade)
         depth = rn * cos_diff  # geometric depth h(theta)
         bulldozing = depth * (bull_c + bull_g * depth)
         lateral = rb_c * tau_y + sign_beta * bulldozing * (rn - depth * cos_t)

@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["sin_cos_bounded", "sin_versine", "fast_log", "acos_one_minus"]
+__all__ = ["sin_cos_bounded", "sin_versine", "fast_log", "fast_exp", "acos_one_minus"]
 
 
 def _grade(x, reference_grade: bool) -> str:
@@ -290,13 +290,73 @@ def acos_one_minus(x):
     """
     grade = "float64" if jnp.result_type(x) == jnp.float64 else "float32"
     z = jnp.sqrt(0.5 * x)
-    big = z > 0.5
-    a = jnp.where(big, jnp.sqrt(0.5 - 0.5 * z), z)
+    # Both arguments meet at z = 1/2; the smaller is the one reduced to [0, 1/2].
+    # Written without `where` (a blend by the 0/1 flag `big`): XLA:CPU's
+    # classic emitters at -O0 (the latency tier, `terrajax._jit`) gave the
+    # selects a different value inside the wheel-force program than alone.
+    a = jnp.minimum(z, jnp.sqrt(0.5 - 0.5 * z))
+    big = (a < z).astype(a.dtype)
     asin_a = a * _horner(a * a, _ASIN[grade])
-    return jnp.where(big, math.pi - 4.0 * asin_a, 2.0 * asin_a)
+    return 2.0 * asin_a + big * (math.pi - 6.0 * asin_a)
 
 
 @acos_one_minus.defjvp
 def _acos_one_minus_jvp(primals, tangents):
     (x,), (dx,) = primals, tangents
     return acos_one_minus(x), dx / jnp.sqrt(x * (2.0 - x))
+
+
+# exp(r) on |r| <= ln2/2 after the reduction x = n ln2 + r: Taylor polynomials
+# (r^k/k!), relative error r^(d+1)/(d+1)! e^|r|: float64 reference grade 14
+# terms (4e-18, below rounding), default level 11 (3e-13), float32 8 (5e-9).
+_EXP_TERMS = {"reference": 14, "default": 11, "float32": 8}
+#: The `jax.named_scope` of `fast_exp`'s operations (`benchmarks/bench_profile.py`
+#: counts the operations under it as one exp).
+FAST_EXP_SCOPE = "terrajax_fast_exp"
+# ln 2 split so that n ln2_hi is exact for the n that occur (Cody & Waite).
+_LN2_SPLIT = {
+    True: (0.6931471803691238, 1.9082149292705877e-10),
+    False: (0.693359375, -2.12194440e-4),
+}
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def fast_exp(x, reference_grade: bool = True):
+    """exp(x) by a polynomial after reduction by ln 2 (no division).
+
+    XLA:CPU's vectorised exp is a rational approximation whose division
+    (`vdivpd`, ~16 cycles per 8 doubles on this CPU) bounds the kernel's
+    per-node exps; this one is multiplies and adds, and builds 2^n from its
+    bits. Results below the smallest normal (x < -708 in float64, -87 in
+    float32) are 0, not subnormal; x above the largest finite result gives
+    inf as `jnp.exp`.
+
+    Args:
+        x: Any float (NaN gives NaN).
+        reference_grade: as `sin_cos_bounded` (static).
+
+    Returns:
+        exp(x): float64 within a few ulp (default level 3e-13 relative);
+        float32 a few ulp.
+    """
+    grade = _grade(x, reference_grade)
+    is64 = jnp.result_type(x) == jnp.float64
+    itype, mbits, bias = (jnp.int64, 52, 1023) if is64 else (jnp.int32, 23, 127)
+    lowest = -708.0 if is64 else -87.0
+    coeffs = tuple(1.0 / math.factorial(k) for k in range(_EXP_TERMS[grade]))
+    with jax.named_scope(FAST_EXP_SCOPE):
+        big = x > -lowest + 2.0  # overflow territory: let the scale overflow to inf
+        xc = jnp.clip(x, lowest, -lowest + 2.0)
+        n = jnp.round(xc * (1.0 / _LN2))
+        ln2_hi, ln2_lo = _LN2_SPLIT[is64]
+        r = (xc - n * ln2_hi) - n * ln2_lo
+        scale = jax.lax.bitcast_convert_type((n.astype(itype) + bias) << mbits, x.dtype)
+        y = _horner(r, coeffs) * scale
+        return jnp.where(x < lowest, 0.0, jnp.where(big, jnp.inf, y))
+
+
+@fast_exp.defjvp
+def _fast_exp_jvp(reference_grade, primals, tangents):
+    (x,), (dx,) = primals, tangents
+    y = fast_exp(x, reference_grade)
+    return y, y * dx

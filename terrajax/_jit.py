@@ -48,6 +48,7 @@ a fit would depend on how many fits its process had run.
 from __future__ import annotations
 
 import functools
+import os
 
 import jax
 import jaxlib
@@ -74,16 +75,37 @@ def _compiler_options() -> dict[str, str]:
     # The versions this was measured with; a later one may rename the flag.
     if (major, minor) != (0, 10):
         return {}
-    return {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_prefer_vector_width": "512"}
+    if _classic_at_o0(os.environ.get("XLA_FLAGS", "")):
+        return dict(_WIDE_VECTORS)  # see `_NO_YNN`
+    return {**_NO_YNN, **_WIDE_VECTORS}
+
+
+_WIDE_VECTORS = {"xla_cpu_prefer_vector_width": "512"}
+#: YNN fusions off (module docstring), except with XLA's classic loop emitters
+#: at -O0: there XLA's own reductions gave wrong sums in the wheel-force program
+#: (session 16: the forces of a block 1.7e-6 of the load away from the same
+#: integrals compiled alone, in one of 2000 random states, after an unrelated
+#: change of the contact angles; with YNN fusions, or either flag alone, they
+#: agree to 3e-14). Hence not in `LATENCY_OPTIONS`, nor where XLA_FLAGS asks
+#: for that pair (the test suite's flags).
+_NO_YNN = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+
+def _classic_at_o0(flags: str) -> bool:
+    have = set(flags.split())
+    return (
+        "--xla_cpu_use_fusion_emitters=false" in have
+        and "--xla_backend_optimization_level=0" in have
+    )
 
 
 #: XLA compile options of every terrajax entry point (see the module docstring).
 COMPILER_OPTIONS: dict[str, str] = _compiler_options()
 
 #: Options of a latency-bound entry point's first calls (module docstring); the
-#: same version gate (these are XLA debug options).
+#: same version gate (these are XLA debug options), without `_NO_YNN`.
 LATENCY_OPTIONS: dict = (
-    {**COMPILER_OPTIONS, "xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 0}
+    {**_WIDE_VECTORS, "xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 0}
     if COMPILER_OPTIONS
     else {}
 )

@@ -5,9 +5,13 @@ check concrete inputs on the host and then call these. Code that traces its
 own function (fitting, limit solvers, benchmarks) calls these directly: they
 never inspect values, out-of-domain states come back as NaN with
 `status == RESULTS.invalid_input`, and they never raise.
+
+`fast_exp` is the kernel's division-free exponential (`terrajax._fastmath`),
+public for the profile's per-element costs (`benchmarks/bench_profile.py`).
 """
 
 from ._contact import contact_integrals as contact_integrals
+from ._fastmath import fast_exp as fast_exp
 from ._forces import unchecked_forces_at_sinkage as forces_at_sinkage
 from ._rover import _unchecked_replace as unchecked_replace
 from ._sinkage import unchecked_wheel_forces as wheel_forces
@@ -18,5 +22,6 @@ __all__ = [
     "forces_at_sinkage",
     "contact_integrals",
     "sweep_grid",
+    "fast_exp",
     "unchecked_replace",
 ]

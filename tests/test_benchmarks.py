@@ -102,12 +102,16 @@ def test_op_census_counts_the_kernel_work():
     def census(coarse, fine):
         return _census(jaxpr.jaxpr, iter([coarse, fine]))
 
+    def exps(c):  # XLA's exp and terrajax's polynomial one
+        return c["exp"] + c["fast_exp"]
+
     base = census(1, 1)
     # Every fine evaluation takes two exponentials (stress and shear) at each
     # of the 7 x nodes points, a coarse one at 2 x nodes; the final forces too.
-    assert base["exp"] >= 2 * 7 * nodes
-    assert census(1, 2)["exp"] - base["exp"] >= 2 * 7 * nodes
-    assert 2 * 2 * nodes <= census(2, 1)["exp"] - base["exp"] < 2 * 7 * nodes
+    assert exps(base) >= 2 * 7 * nodes
+    assert exps(census(1, 2)) - exps(base) >= 2 * 7 * nodes
+    assert 2 * 2 * nodes <= exps(census(2, 1)) - exps(base) < 2 * 7 * nodes
+    assert census(1, 2)["fast_exp"] - base["fast_exp"] >= 2 * 7 * nodes  # F_z's are polynomial
     # The per-node trigonometry is polynomial: what remains of sin/cos/log is
     # per state (angles, moduli), far below one call per node.
     c3 = census(3, 3)

@@ -1,4 +1,4 @@
-"""The polynomial sin/cos/acos and bit-split log against NumPy's libm (white box).
+"""The polynomial sin/cos/acos/exp and bit-split log against NumPy's libm (white box).
 
 Every per-node transcendental of the contact kernel comes from
 `terrajax._fastmath`; the kernel's end-to-end accuracy tests cover them only
@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from terrajax._fastmath import acos_one_minus, fast_log, sin_cos_bounded, sin_versine
+from terrajax._fastmath import acos_one_minus, fast_exp, fast_log, sin_cos_bounded, sin_versine
 
 EPS64 = np.finfo(np.float64).eps
 EPS32 = np.finfo(np.float32).eps
@@ -132,3 +132,30 @@ def test_acos_one_minus_over_its_range(dtype, eps):
     slope = jax.vmap(jax.grad(acos_one_minus))(jnp.asarray(x[x > 1e-200]))
     exact_slope = 1.0 / np.sqrt(x[x > 1e-200] * (2.0 - x[x > 1e-200]))
     np.testing.assert_allclose(slope, exact_slope, rtol=4 * EPS64)
+
+
+@pytest.mark.parametrize(
+    "dtype, reference_grade, rtol",
+    [
+        # Stated in terrajax/_fastmath.py: the Taylor remainder on |r| <= ln2/2
+        # (4e-18, 3e-13, 5e-9) plus the reduction's and the scale's roundings.
+        (jnp.float64, True, 8 * EPS64),
+        (jnp.float64, False, 3.1e-13),
+        (jnp.float32, True, 8 * EPS32),
+    ],
+)
+def test_fast_exp_over_the_normal_range(dtype, reference_grade, rtol):
+    info = np.finfo(dtype)
+    lo, hi = np.log(info.tiny) + 0.5, np.log(info.max) - 0.5
+    x = np.concatenate([np.linspace(lo, hi, 40001), np.linspace(-1.0, 1.0, 4001)]).astype(dtype)
+    ours = np.asarray(jax.jit(lambda t: fast_exp(t, reference_grade))(jnp.asarray(x)), np.float64)
+    exact = np.exp(x.astype(np.float64))
+    np.testing.assert_allclose(ours, exact, rtol=rtol, atol=0)
+    # Below the smallest normal: 0 (the stress law's NO_STRESS is -1e30); above
+    # the largest finite: inf; NaN stays NaN; and the derivative is the value.
+    special = jnp.asarray([-1e30, lo - 2.0, hi + 2.0, np.inf, np.nan], dtype)
+    out = np.asarray(fast_exp(special, reference_grade))
+    assert out[0] == out[1] == 0.0 and out[2] == out[3] == np.inf and np.isnan(out[4])
+    t = jnp.asarray(np.linspace(-3.0, 3.0, 31), dtype)
+    slope = jax.vmap(jax.grad(lambda v: fast_exp(v, reference_grade)))(t)
+    np.testing.assert_array_equal(slope, fast_exp(t, reference_grade))
