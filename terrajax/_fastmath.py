@@ -328,11 +328,11 @@ def fast_exp(x, reference_grade: bool = True):
     (`vdivpd`, ~16 cycles per 8 doubles on this CPU) bounds the kernel's
     per-node exps; this one is multiplies and adds, and builds 2^n from its
     bits. Results below the smallest normal (x < -708 in float64, -87 in
-    float32) are 0, not subnormal; x above the largest finite result gives
-    inf as `jnp.exp`.
+    float32) are 0, not subnormal. No overflow: the kernel's exponents are
+    at most the log of a stress, and a shear factor's are <= 0.
 
     Args:
-        x: Any float (NaN gives NaN).
+        x: At most 708 (float64) or 87 (float32), clipped there (NaN gives NaN).
         reference_grade: as `sin_cos_bounded` (static).
 
     Returns:
@@ -345,14 +345,12 @@ def fast_exp(x, reference_grade: bool = True):
     lowest = -708.0 if is64 else -87.0
     coeffs = tuple(1.0 / math.factorial(k) for k in range(_EXP_TERMS[grade]))
     with jax.named_scope(FAST_EXP_SCOPE):
-        big = x > -lowest + 2.0  # overflow territory: let the scale overflow to inf
-        xc = jnp.clip(x, lowest, -lowest + 2.0)
+        xc = jnp.clip(x, lowest, -lowest)
         n = jnp.round(xc * (1.0 / _LN2))
         ln2_hi, ln2_lo = _LN2_SPLIT[is64]
         r = (xc - n * ln2_hi) - n * ln2_lo
         scale = jax.lax.bitcast_convert_type((n.astype(itype) + bias) << mbits, x.dtype)
-        y = _horner(r, coeffs) * scale
-        return jnp.where(x < lowest, 0.0, jnp.where(big, jnp.inf, y))
+        return jnp.where(x < lowest, 0.0, _horner(r, coeffs) * scale)
 
 
 @fast_exp.defjvp
