@@ -29,9 +29,10 @@ on a few states per call, so a first call is almost all compilation
 (`max_slope` climbing: 5.7 s to compile, 0.04 s to run). Declared with
 `jit(..., latency_bound=True)`, such an entry point compiles its first
 `LATENCY_CALLS` top-level calls, where no array argument has more than
-`LATENCY_MAX_ELEMENTS` elements, with `LATENCY_OPTIONS` as well: XLA's
-classic loop emitters and LLVM at -O0. Measured on the 2-core CPU (a
-37-slope crossing `operating_point`): compile 9.5 -> 3.3 s, run 34 -> 158 ms,
+`LATENCY_MAX_ELEMENTS` elements, with `LATENCY_OPTIONS` instead: XLA's
+classic loop emitters and LLVM at -O0, with YNN fusions left on
+(`_NO_YNN`). Measured on the 2-core CPU (a 37-slope crossing
+`operating_point`): compile 9.5 -> 3.3 s, run 34 -> 158 ms,
 results equal to ~1e-16 relative (the same IEEE operations, less optimised
 code). Calls after those run a program compiled for throughput, so a loop of
 many top-level calls pays the slower code for at most `LATENCY_CALLS` of
