@@ -276,17 +276,21 @@ def _contact_integrals(
         bull_c, bull_g = col(d1 * soil.c), col(0.5 * d1 * d2 * soil.rho * gravity)
         sign_beta = col(jnp.sign(slip_angle))
 
+    # The per-node exponentials. F_z alone (the sinkage solve's evaluations):
+    # the division-free polynomial `fast_exp` (XLA's exp divides): one F_z 391
+    # -> 373 ns/state, `wheel_forces` 1645 -> 1570 (session 16, one core). The
+    # four-force pass keeps XLA's: XLA:CPU writes an exp's result to memory once
+    # for the four sums (`terrajax._laws.shear_factor`), where the cheap
+    # polynomial had the stress law recomputed in each, and its inlined copies
+    # made the report's compilations 3.5 s longer (cold 34.1 against 30.6 s)
+    # for 2 % more speed.
+    exp = (lambda v: fast_exp(v, grade)) if normal_only else jnp.exp
+
     def stress(sin_d, vers):
         """sigma where theta_f - theta_e has sine `sin_d` and versine `vers`."""
         positive, log_depth = safe_log(rn * (sf * sin_d - cf * vers), floor, grade)
-        # exp last (it gives the 0 where the depth is not positive). For the four
-        # force sums XLA's exp: XLA:CPU writes its result to memory once for all
-        # of them (`terrajax._laws.shear_factor`), where the division-free
-        # `fast_exp`, cheap to recompute, had the whole stress law recomputed in
-        # each (all forces 715 against 673 ns/state). For F_z alone, `fast_exp`
-        # (one F_z 391 -> 373 ns/state; session 16, one core, 1024 states).
-        log_sigma = log_modulus + jnp.where(positive, n_exp * log_depth, NO_STRESS)
-        return fast_exp(log_sigma, grade) if normal_only else jnp.exp(log_sigma)
+        # exp last: it gives the 0 where the depth is not positive.
+        return exp(log_modulus + jnp.where(positive, n_exp * log_depth, NO_STRESS))
 
     def panel_sums(arc, sin_d, vers, sigma, weight):
         """The integrands of SPEC §5 at one node of every panel, summed over panels."""
@@ -300,13 +304,13 @@ def _contact_integrals(
         )
         a_x = rn * jnp.where(drive, rho_c * arc - creep * chord, braking)
         strength = cohesion + sigma * tan_phi
-        tau_x = strength * shear_factor(a_x, scale_x, locked_c, grade, shared=not normal_only)
+        tau_x = strength * shear_factor(a_x, scale_x, locked_c, exp, shared=not normal_only)
         out = {"normal_force": jnp.sum(weight * (tau_x * sin_t + sigma * cos_t), axis=(-2, -1))}
         if normal_only:
             return out
         out["drawbar_pull"] = jnp.sum(weight * (tau_x * cos_t - sigma * sin_t), axis=(-2, -1))
         out["torque"] = jnp.sum(weight * tau_x, axis=(-2, -1))
-        tau_y = strength * shear_factor(shear_y * arc, scale_y, locked_c, grade)
+        tau_y = strength * shear_factor(shear_y * arc, scale_y, locked_c, exp)
         depth = rn * cos_diff  # geometric depth h(theta)
         bulldozing = depth * (bull_c + bull_g * depth)
         lateral = rb_c * tau_y + sign_beta * bulldozing * (rn - depth * cos_t)

@@ -17,7 +17,7 @@ import math
 
 import jax.numpy as jnp
 
-from ._fastmath import fast_exp, fast_log
+from ._fastmath import fast_log
 from ._params import Soil
 
 __all__ = [
@@ -33,7 +33,7 @@ __all__ = [
 NO_STRESS = -1e30
 
 
-def shear_factor(a, scale, locked, reference_grade, shared=False):
+def shear_factor(a, scale, locked, exp, shared=False):
     """sign(j) (1 - exp(-|j|/k)) for j/k = a * scale, with slope 1 at j = 0.
 
     The sign is a constant per branch (no derivative), so d/dj at j = 0 is the
@@ -44,7 +44,8 @@ def shear_factor(a, scale, locked, reference_grade, shared=False):
     is infinite; `scale` is then w / k with w = 1) the limit sign(a) is
     returned, with derivative 0 as `jnp.sign`'s.
 
-    `reference_grade` picks `fast_exp`'s polynomial (static; `terrajax._fastmath`).
+    `exp`: the exponential to use, `jnp.exp` or the polynomial
+    `terrajax._fastmath.fast_exp` (`terrajax._contact` says which where).
 
     `shared`: the factor feeds several force sums. It is then divided by its
     sign instead of multiplied (the same value exactly): XLA:CPU writes a
@@ -56,7 +57,7 @@ def shear_factor(a, scale, locked, reference_grade, shared=False):
     """
     x = a * scale
     sgn = jnp.where(x >= 0, 1.0, -1.0).astype(x.dtype)
-    decay = jnp.where(locked, (a == 0).astype(x.dtype), fast_exp(-sgn * x, reference_grade))
+    decay = jnp.where(locked, (a == 0).astype(x.dtype), exp(-sgn * x))
     return (1.0 - decay) / sgn if shared else sgn * (1.0 - decay)
 
 
