@@ -139,15 +139,13 @@ def _while_trips(closed, *args) -> list[int]:
     return trips
 
 
-#: The name scope of terrajax's polynomial exp (`terrajax/_fastmath.py`,
-#: FAST_EXP_SCOPE): its multiplies, adds and bit operations count as one
-#: "fast_exp" per element, beside XLA's "exp".
-_FAST_EXP_SCOPE = "terrajax_fast_exp"
-
-
 def _is_fast_exp(jaxpr) -> bool:
+    """terrajax's polynomial exp (its name scope): its multiplies, adds and bit
+    operations count as one "fast_exp" per element, beside XLA's "exp"."""
+    from terrajax.kernels import FAST_EXP_SCOPE
+
     return bool(jaxpr.eqns) and all(
-        _FAST_EXP_SCOPE in str(e.source_info.name_stack) for e in jaxpr.eqns
+        FAST_EXP_SCOPE in str(e.source_info.name_stack) for e in jaxpr.eqns
     )
 
 

@@ -48,7 +48,7 @@ import jax.numpy as jnp
 
 from ._angles import contact_angles, slip_kinematics
 from ._breakpoints import jx_crossings, sorted_descending
-from ._fastmath import fast_exp, sin_cos_bounded, sin_versine
+from ._fastmath import fast_exp, sin_versine
 from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, stress_exponent
 from ._params import Soil, Wheel
 from ._rules import panel_rules
@@ -144,9 +144,9 @@ def _contact_integrals(
     abs_beta = jnp.where(nonzero, jnp.abs(jnp.where(nonzero, slip_angle, 1.0)), 0.0)
     k_x = soil.kx0 + soil.kx1 * abs_beta
     k_y = soil.ky0 + soil.ky1 * abs_beta
-    # |beta| < pi/2: polynomial sin and cos (XLA's tan is a ~6 ns scalar call).
-    sin_beta, cos_beta = sin_cos_bounded(slip_angle, grade)
-    tan_beta = sin_beta / cos_beta
+    # XLA's tan, once per state: the polynomial cosine's absolute error made
+    # sin/cos lose tan's relative accuracy as |beta| -> pi/2 (review, session 16).
+    tan_beta = jnp.tan(slip_angle)
     kappa = jnp.where(driving, 1.0 - slip, w)
     # Grousers (Ding et al. 2011): soil is sheared at r_s = rho_s r, rho_s = 1 +
     # lam_s h_g / r; j_x = r (rho_s arc - kappa chord), shear acts on area r_s b.

@@ -37,7 +37,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["sin_cos_bounded", "sin_versine", "fast_log", "fast_exp", "acos_one_minus"]
+__all__ = [
+    "sin_cos_bounded",
+    "sin_versine",
+    "fast_log",
+    "fast_exp",
+    "FAST_EXP_SCOPE",
+    "acos_one_minus",
+]
 
 
 def _grade(x, reference_grade: bool) -> str:
@@ -283,21 +290,19 @@ def acos_one_minus(x):
 
     Args:
         x: 1 - cos(theta), in (0, 2] (0 itself gives 0, with an infinite
-            derivative: callers guard it, `terrajax._angles`).
+            derivative: callers guard it, `terrajax._angles`). The kernel's
+            are at most 1 (theta <= pi/2).
 
     Returns:
-        theta in (0, pi], rad: float64 within a few ulp, float32 a few ulp.
+        theta in (0, pi], rad: within a few ulp for x <= 1 (both dtypes);
+        towards x = 2, where 1 - z cancels, up to ~450 ulp (float64).
     """
     grade = "float64" if jnp.result_type(x) == jnp.float64 else "float32"
     z = jnp.sqrt(0.5 * x)
     # Both arguments meet at z = 1/2; the smaller is the one reduced to [0, 1/2].
-    # Written without `where` (a blend by the 0/1 flag `big`): XLA:CPU's
-    # classic emitters at -O0 (the latency tier, `terrajax._jit`) gave the
-    # selects a different value inside the wheel-force program than alone.
     a = jnp.minimum(z, jnp.sqrt(0.5 - 0.5 * z))
-    big = (a < z).astype(a.dtype)
     asin_a = a * _horner(a * a, _ASIN[grade])
-    return 2.0 * asin_a + big * (math.pi - 6.0 * asin_a)
+    return jnp.where(a < z, math.pi - 4.0 * asin_a, 2.0 * asin_a)
 
 
 @acos_one_minus.defjvp
@@ -308,7 +313,7 @@ def _acos_one_minus_jvp(primals, tangents):
 
 # exp(r) on |r| <= ln2/2 after the reduction x = n ln2 + r: Taylor polynomials
 # (r^k/k!), relative error r^(d+1)/(d+1)! e^|r|: float64 reference grade 14
-# terms (4e-18, below rounding), default level 11 (3e-13), float32 8 (5e-9).
+# terms (6e-18, below rounding), default level 11 (3.1e-13), float32 8 (7e-9).
 _EXP_TERMS = {"reference": 14, "default": 11, "float32": 8}
 #: The `jax.named_scope` of `fast_exp`'s operations (`benchmarks/bench_profile.py`
 #: counts the operations under it as one exp).

@@ -93,10 +93,15 @@ _NO_YNN = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
 def _classic_at_o0(flags: str) -> bool:
-    have = set(flags.split())
+    """Whether an XLA_FLAGS value selects the classic loop emitters at -O0 (the
+    last setting of each flag wins, as in XLA's parser)."""
+    values = {}
+    for flag in flags.split():
+        name, _, value = flag.lstrip("-").partition("=")
+        values[name] = value.strip().lower()
     return (
-        "--xla_cpu_use_fusion_emitters=false" in have
-        and "--xla_backend_optimization_level=0" in have
+        values.get("xla_cpu_use_fusion_emitters") in ("false", "0")
+        and values.get("xla_backend_optimization_level") == "0"
     )
 
 

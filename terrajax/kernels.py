@@ -7,10 +7,12 @@ never inspect values, out-of-domain states come back as NaN with
 `status == RESULTS.invalid_input`, and they never raise.
 
 `fast_exp` is the kernel's division-free exponential (`terrajax._fastmath`),
-public for the profile's per-element costs (`benchmarks/bench_profile.py`).
+public with its `FAST_EXP_SCOPE` for the profile (`benchmarks/bench_profile.py`:
+its cost per element, and its operations counted as one exp).
 """
 
 from ._contact import contact_integrals as contact_integrals
+from ._fastmath import FAST_EXP_SCOPE as FAST_EXP_SCOPE
 from ._fastmath import fast_exp as fast_exp
 from ._forces import unchecked_forces_at_sinkage as forces_at_sinkage
 from ._rover import _unchecked_replace as unchecked_replace
@@ -23,5 +25,6 @@ __all__ = [
     "contact_integrals",
     "sweep_grid",
     "fast_exp",
+    "FAST_EXP_SCOPE",
     "unchecked_replace",
 ]

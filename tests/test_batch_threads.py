@@ -86,11 +86,11 @@ def test_a_traced_batch_is_one_call(threads, monkeypatch):
     assert not split
     eager = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, 0.1).drawbar_pull
     assert split
-    # Two programs (one call, and bucketed parts) that round differently: where
-    # that flips a solve's stopping test, both still meet the default level, so
-    # they agree within twice its 1e-7 of the load (measured: 1.6e-8 at the
-    # suite's -O0 flags, 2e-15 at XLA's defaults).
-    np.testing.assert_allclose(traced, eager, rtol=0, atol=2e-7 * 40.0)
+    # Two programs (one call, and bucketed parts) of the same arithmetic: per
+    # state equal to rounding (measured 2e-15 of the load at the suite's flags
+    # and at XLA's defaults; 1.6e-8 while the classic emitters at -O0 ran with
+    # YNN fusions off, the miscompile `terrajax._jit` now avoids).
+    np.testing.assert_allclose(traced, eager, rtol=0, atol=1e-12 * 40.0)
 
 
 def test_a_large_sweep_runs_in_parts_written_in_place(threads, monkeypatch):

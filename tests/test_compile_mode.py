@@ -117,3 +117,22 @@ def test_the_tiers_compute_the_same_forces_under_xla_defaults():
     assert done.returncode == 0, done.stderr[-3000:]
     gap = json.loads(done.stdout.split()[-1])
     assert 0.0 <= gap <= 1e-13, gap  # of the largest force: rounding, not a different model
+
+
+def test_classic_emitters_at_o0_keep_ynn_fusions():
+    """XLA's classic loop emitters at -O0 with YNN fusions off gave a block's
+    forces 1.7e-6 of the load away from the same integrals compiled alone
+    (session 16): the latency tier never turns YNN off, nor do the entry
+    points where XLA_FLAGS selects that pair, however it is spelled."""
+    assert "xla_cpu_experimental_ynn_fusion_type" not in _jit.LATENCY_OPTIONS
+    assert _jit.LATENCY_OPTIONS["xla_cpu_use_fusion_emitters"] is False
+    pair = "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0"
+    assert _jit._classic_at_o0(pair)
+    assert _jit._classic_at_o0(
+        "--xla_cpu_use_fusion_emitters=False --xla_backend_optimization_level=0"
+    )
+    assert _jit._classic_at_o0("--xla_cpu_use_fusion_emitters=0 --xla_backend_optimization_level=0")
+    # The last setting of a flag wins.
+    assert not _jit._classic_at_o0(pair + " --xla_backend_optimization_level=3")
+    assert not _jit._classic_at_o0("--xla_backend_optimization_level=0")
+    assert not _jit._classic_at_o0("")

@@ -129,9 +129,10 @@ def test_acos_one_minus_over_its_range(dtype, eps):
     exact = 2.0 * np.arcsin(np.sqrt(0.5 * xr))
     assert (np.abs(theta - exact) / exact).max() <= 8 * eps
     # The derivative is the exact one, 1/sin(theta) = 1/sqrt(x (2 - x)).
-    slope = jax.vmap(jax.grad(acos_one_minus))(jnp.asarray(x[x > 1e-200]))
-    exact_slope = 1.0 / np.sqrt(x[x > 1e-200] * (2.0 - x[x > 1e-200]))
-    np.testing.assert_allclose(slope, exact_slope, rtol=4 * EPS64)
+    xs = xd[xd > 1e3 * tiny]
+    slope = np.asarray(jax.vmap(jax.grad(acos_one_minus))(xs), np.float64)
+    xs = np.asarray(xs, np.float64)
+    np.testing.assert_allclose(slope, 1.0 / np.sqrt(xs * (2.0 - xs)), rtol=4 * eps)
 
 
 @pytest.mark.parametrize(
