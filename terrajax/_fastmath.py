@@ -235,7 +235,11 @@ def fast_log(x, reference_grade: bool = True):
     # Mantissa with the exponent of 1.0, in [1, 2); move it to [1/sqrt2, sqrt2).
     one_bits = np.array(bias << mbits, dtype=itype)
     m = jax.lax.bitcast_convert_type((bits & mant_mask) | one_bits, x.dtype)
-    e = ((bits >> mbits) - bias).astype(x.dtype)
+    # The biased exponent as a float without an int -> float conversion
+    # (`_SHIFTER`): the bits of 2^mbits + exponent, as a float, minus 2^mbits.
+    magic = 2.0**mbits
+    magic_bits = jax.lax.bitcast_convert_type(jnp.asarray(magic, x.dtype), itype)
+    e = jax.lax.bitcast_convert_type((bits >> mbits) | magic_bits, x.dtype) - (magic + bias)
     big = m > math.sqrt(2.0)
     m = jnp.where(big, 0.5 * m, m)
     e = jnp.where(big, e + 1.0, e)
@@ -318,6 +322,16 @@ _EXP_TERMS = {"reference": 14, "default": 11, "float32": 8}
 #: The `jax.named_scope` of `fast_exp`'s operations (`benchmarks/bench_profile.py`
 #: counts the operations under it as one exp).
 FAST_EXP_SCOPE = "terrajax_fast_exp"
+# An integer-valued float n plus 1.5 * 2^mbits has n's two's complement in its
+# low mantissa bits: its bits without a float -> int conversion. XLA:CPU has no
+# vector float <-> int64 conversion on AVX2 (AVX-512DQ has one): `astype`
+# there is a scalar loop of 4 conversions per vector. Measured on an AVX2 CPU
+# (AMD EPYC, session 17; 2^16 elements, one core, medians of 200 calls):
+# fast_exp 3.26 -> 2.40 ns/element in float64 (XLA's exp 2.91), 1.53 -> 1.36
+# in float32; fast_log 2.76 -> 2.60 in float64; results bitwise equal. (The
+# float's subtraction n + S - S would be folded by XLA to n: only the sum's
+# bits are read.)
+_SHIFTER = {True: 1.5 * 2.0**52, False: 1.5 * 2.0**23}
 # ln 2 split so that n ln2_hi is exact for the n that occur (Cody & Waite).
 _LN2_SPLIT = {
     True: (0.6931471803691238, 1.9082149292705877e-10),
@@ -354,7 +368,9 @@ def fast_exp(x, reference_grade: bool = True):
         n = jnp.round(xc * (1.0 / _LN2))
         ln2_hi, ln2_lo = _LN2_SPLIT[is64]
         r = (xc - n * ln2_hi) - n * ln2_lo
-        scale = jax.lax.bitcast_convert_type((n.astype(itype) + bias) << mbits, x.dtype)
+        # The low bits of n + `_SHIFTER` are n's: (n + bias) << mbits is 2^n.
+        n_bits = jax.lax.bitcast_convert_type(n + _SHIFTER[is64], itype)
+        scale = jax.lax.bitcast_convert_type((n_bits + bias) << mbits, x.dtype)
         return jnp.where(x < lowest, 0.0, _horner(r, coeffs) * scale)
 
 
