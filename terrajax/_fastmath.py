@@ -235,11 +235,7 @@ def fast_log(x, reference_grade: bool = True):
     # Mantissa with the exponent of 1.0, in [1, 2); move it to [1/sqrt2, sqrt2).
     one_bits = np.array(bias << mbits, dtype=itype)
     m = jax.lax.bitcast_convert_type((bits & mant_mask) | one_bits, x.dtype)
-    # The biased exponent as a float without an int -> float conversion
-    # (`_SHIFTER`): the bits of 2^mbits + exponent, as a float, minus 2^mbits.
-    magic = 2.0**mbits
-    magic_bits = jax.lax.bitcast_convert_type(jnp.asarray(magic, x.dtype), itype)
-    e = jax.lax.bitcast_convert_type((bits >> mbits) | magic_bits, x.dtype) - (magic + bias)
+    e = ((bits >> mbits) - bias).astype(x.dtype)  # see `_SHIFTER` on AVX2
     big = m > math.sqrt(2.0)
     m = jnp.where(big, 0.5 * m, m)
     e = jnp.where(big, e + 1.0, e)
@@ -328,9 +324,12 @@ FAST_EXP_SCOPE = "terrajax_fast_exp"
 # there is a scalar loop of 4 conversions per vector. Measured on an AVX2 CPU
 # (AMD EPYC, session 17; 2^16 elements, one core, medians of 200 calls):
 # fast_exp 3.26 -> 2.40 ns/element in float64 (XLA's exp 2.91), 1.53 -> 1.36
-# in float32; fast_log 2.76 -> 2.60 in float64; results bitwise equal. (The
-# float's subtraction n + S - S would be folded by XLA to n: only the sum's
-# bits are read.)
+# in float32; results bitwise equal. (XLA folds the float's n + S - S to n:
+# only the sum's bits are read.) The same trick for `fast_log`'s exponent
+# (2.76 -> 2.60) is not used: with it, XLA's classic emitters at -O0 (the
+# suite's flags, the latency tier) gave 3 of 16 384 states of a bucketed
+# batch a drawbar pull 1.6e-8 of the load off at the same sinkage
+# (`tests/test_batch_threads.py::test_a_traced_batch_is_one_call`).
 _SHIFTER = {True: 1.5 * 2.0**52, False: 1.5 * 2.0**23}
 # ln 2 split so that n ln2_hi is exact for the n that occur (Cody & Waite).
 _LN2_SPLIT = {
