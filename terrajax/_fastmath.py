@@ -302,7 +302,13 @@ def acos_one_minus(x):
     # Both arguments meet at z = 1/2; the smaller is the one reduced to [0, 1/2].
     a = jnp.minimum(z, jnp.sqrt(0.5 - 0.5 * z))
     asin_a = a * _horner(a * a, _ASIN[grade])
-    return jnp.where(a < z, math.pi - 4.0 * asin_a, 2.0 * asin_a)
+    # 2 asin_a as asin_a / 0.5 (exact): XLA:CPU does not copy a division into
+    # its consumers, so the angles are computed once per evaluation, vectorised
+    # over the states, instead of as a scalar chain in each node loop's
+    # prologue (one core, in-process A/B on 16 384 states, AVX2: wheel_forces
+    # 1.6-4 % faster; results bitwise equal).
+    reduced = a < z
+    return jnp.where(reduced, math.pi - 4.0 * asin_a, asin_a) / jnp.where(reduced, 1.0, 0.5)
 
 
 @acos_one_minus.defjvp
