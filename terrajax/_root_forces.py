@@ -1,7 +1,7 @@
 """The wheel forces at a solved sinkage, differentiated implicitly in one pass.
 
 `wheel_forces` solves F_z(h; p) = W for h, then integrates the forces at h.
-Differentiating the two apart (the root by `custom_root`, then the forces)
+Differentiating the two apart (the root by `implicit_root`, then the forces)
 linearises the integrals twice in reverse mode: once for the forces, once
 for the F_z residual. Here one `custom_jvp` does both: one linearisation of
 all the integrals at (p, h) gives dF/dp dp and dF/dh, and
@@ -35,7 +35,7 @@ def forces_at_root(nodes, soil, wheel, load, slip, slip_angle, gravity, sinkage)
     replaced by the implicit one, dh = (dW - dF_z/dp dp) / (dF_z/dh), computed
     together with the forces' (one linearisation of all the integrals). Pass
     the sinkage with its own implicit derivative (`solve_sinkage`'s
-    `custom_root`): higher derivatives differentiate this rule, and need h's
+    `implicit_root`): higher derivatives differentiate this rule, and need h's
     dependence on the parameters inside it. The unused first-order tangent
     is dead code to XLA.
 

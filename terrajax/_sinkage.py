@@ -41,7 +41,7 @@ the fine panels' cuts (+9 % when they were traced and left unused).
 
 Derivatives come from the implicit function theorem at the root,
 dh = (dW - dF_z/dp dp)/(dF_z/dh), never from unrolling the iterations.
-`solve_sinkage` re-attaches its root with `jax.lax.custom_root`;
+`solve_sinkage` re-attaches its root with `terrajax.solvers.implicit_root`;
 `wheel_forces` differentiates the forces and the sinkage together in one
 linearisation of the integrals (`terrajax._root_forces`).
 
@@ -75,7 +75,7 @@ from ._jit import jit
 from ._params import Soil, Wheel, is_concrete
 from ._results import RESULTS
 from ._root_forces import forces_at_root
-from ._solvers import quadrature_tolerance, safeguarded_secant
+from ._solvers import implicit_root, quadrature_tolerance, safeguarded_secant
 from ._validation import as_state_arrays, check_domain, field_shapes, state_is_valid, validate_state
 
 __all__ = [
@@ -250,13 +250,11 @@ def solve_sinkage(
     """
     y_star, status, steps = _sinkage_root(soil, wheel, load, slip, slip_angle, gravity, nodes)
 
-    def tangent_solve(g, rhs):  # the Jacobian is diagonal: one state, one sinkage
-        return rhs / g(jnp.ones_like(rhs))
-
+    # The residual is traced only when a derivative is taken (`implicit_root`;
+    # `jax.lax.custom_root` traced it and its linearisation on every call:
+    # ~40 % of tracing `wheel_forces`). One state, one sinkage: elementwise.
     params = (soil, wheel, jnp.log(load), slip, slip_angle, gravity)
-    y = jax.lax.custom_root(
-        _log_residual(params, nodes), y_star, lambda f, guess: guess, tangent_solve
-    )
+    y = implicit_root(lambda y, p, _: _log_residual(p, nodes)(y), y_star, params, elementwise=True)
     return jnp.exp(y), status, steps
 
 

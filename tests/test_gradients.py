@@ -227,6 +227,30 @@ def test_implicit_sinkage_gradient_matches_finite_difference(jacobians):
         assert derivs[0] == pytest.approx(fd, rel=1e-6), name
 
 
+def test_second_derivatives_match_differences_of_the_gradient():
+    """The Hessian of drawbar pulls and sinkages with respect to (n, phi), through both
+    implicit rules (the sinkage's root, then the forces at it), against central
+    differences of the compiled gradient: each rule must see the root move with the
+    parameters when it is differentiated again. Step 1e-5 in n and phi (truncation
+    ~1e-10 relative), tolerance 1e-6 of the Hessian's largest entry (measured 1.8e-8)."""
+    wheel = tj.Wheel(0.09, 0.11)
+    load, slip, beta = jnp.array([40.0, 60.0]), jnp.array([0.3, -0.5]), jnp.array([0.2, 0.0])
+
+    def objective(p):
+        out = tj.kernels.wheel_forces(REGOLITH.replace(n=p[0], phi=p[1]), wheel, load, slip, beta)
+        return jnp.sum(out.drawbar_pull * jnp.array([1.0, 0.7])) + 100.0 * jnp.sum(out.sinkage)
+
+    p0 = jnp.array([float(REGOLITH.n), float(REGOLITH.phi)])
+    hessian = np.asarray(jax.jit(jax.hessian(objective))(p0))
+    grad = jax.jit(jax.grad(objective))
+    step = 1e-5
+    differences = np.stack(
+        [(grad(p0 + step * e) - grad(p0 - step * e)) / (2 * step) for e in np.eye(2)], axis=1
+    )
+    assert np.all(np.isfinite(hessian))
+    assert np.max(np.abs(hessian - differences)) <= 1e-6 * np.max(np.abs(differences))
+
+
 # --------------------------------------------------------------------------
 # Extensions (issue 12): slip-sinkage n1, skid reversal, grousers, skid-sinkage,
 # front bulldozing.
