@@ -2,7 +2,7 @@
 
 The gradient is taken with respect to every `Soil` field (13 parameters) and
 the wheel (2), in reverse mode, through the chunked sweep. The sinkage solve
-is differentiated implicitly (`lax.custom_root`), so the Newton iterations
+is differentiated implicitly (`tj.solvers.implicit_root`), so the Newton iterations
 are not unrolled: the backward pass is one linearisation of F_z at the root
 plus the transpose of the force integrals, and the target is <= 3x forward.
 Both are compiled ahead of time (compile times reported separately) and timed

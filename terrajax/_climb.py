@@ -234,7 +234,7 @@ def straight_limits(soil, rover, s_max, nodes, with_point: bool = False):
     """Mobility and trafficability angles climbing straight up, with derivatives.
 
     The roots are found without derivatives (`_straight_search`), then the
-    3-vector z = (s_M, alpha_M, alpha_T) is re-attached as one `custom_root`
+    3-vector z = (s_M, alpha_M, alpha_T) is re-attached as one `implicit_root`
     of `_straight_residual`: one level of implicit differentiation instead
     of nested ones.
 

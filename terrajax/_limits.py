@@ -18,7 +18,7 @@ Climbing straight up each is a scalar bracketed root in alpha whose residual
 contains the steady-slip root. The two nested searches run as one loop with
 one batched wheel-force evaluation per pass (the kernel is traced once: its
 compile time dominates); the roots are then re-attached with
-`jax.lax.custom_root`, so `jax.grad` of the returned slope with respect to
+`terrajax.solvers.implicit_root`, so `jax.grad` of the returned slope with respect to
 every soil and rover field is the implicit-function-theorem derivative.
 Crossing a slope (heading != 0 or steering), the limit is found by bisection
 on the operating-point classification; the mobility and tip-over angles are
@@ -95,7 +95,7 @@ def max_slope(
 
     Climbing straight up (heading 0 and no steering, known at trace time) the
     mobility and trafficability angles are implicit roots in alpha (bracketed
-    false position, re-attached with `jax.lax.custom_root`, including the
+    false position, re-attached with `implicit_root`, including the
     steady-slip root inside the mobility residual), the tip-over angle is in
     closed form, so `jax.grad(lambda ...: max_slope(...).slope)` is exact
     with respect to every soil and rover field. Crossing, the limit is

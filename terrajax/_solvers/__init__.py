@@ -6,8 +6,8 @@ scalar root (`_bracket`) and the small dense Newton (`_dense`) of the rover
 operating point and slope limits, and the Levenberg-Marquardt least-squares
 solver of the soil fits (`_lm`). Each reports a `RESULTS` status, takes its
 tolerance from the one policy per dtype (`_tolerance`), and is
-differentiated implicitly at its solution by its caller (`_implicit`, or
-`jax.lax.custom_root`), never by unrolling iterations.
+differentiated implicitly at its solution by its caller (`_implicit`),
+never by unrolling iterations.
 """
 
 from ._bracket import Bracket as Bracket
