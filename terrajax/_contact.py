@@ -115,8 +115,8 @@ def _contact_integrals(
             `REFERENCE_NODES` buy no accuracy beyond that.
         normal_only: compute F_z alone (the sinkage solve needs nothing else).
         concatenate_panels: sum the forces over the rear and front panels
-            concatenated into one (state, panel, node) array (static), not over
-            each part apart. The same sums in another order (equal to
+            concatenated into one row of panels x nodes per state (static),
+            not over each part apart. The same sums in another order (equal to
             rounding); their tangents are faster this way, so `wheel_forces`'
             derivative rule passes True.
         coarse: F_z alone (with `normal_only`) on two panels, [theta_r,
@@ -327,14 +327,19 @@ def _contact_integrals(
         rear = (arc_r, sin_r, vers_r, sigma_r, width_r * w_r)
         front = (arc_f, sin_f_, vers_f, sigma_f, width_f * w_f)
         if concatenate_panels:
+            # One row of panels x nodes per state: XLA:CPU compiles the derivative
+            # passes' loops over 3 or 7 panels of 8 nodes to scalar code, and a row of
+            # 56 to vector code (session 18: a sweep's gradient 20 % faster, fits not
+            # slower; benchmarks/README.md).
             lead = jnp.broadcast_shapes(*(jnp.shape(x)[:-2] for x in rear + front))
+
+            def row(part):
+                trailing = jnp.broadcast_shapes(*(jnp.shape(x)[-2:] for x in part))
+                flat = lead + (1, trailing[0] * trailing[1])
+                return [jnp.broadcast_to(x, lead + trailing).reshape(flat) for x in part]
+
             return panel_sums(
-                *(
-                    jnp.concatenate(
-                        [jnp.broadcast_to(x, lead + jnp.shape(x)[-2:]) for x in pair], axis=-2
-                    )
-                    for pair in zip(rear, front)
-                )
+                *(jnp.concatenate(pair, axis=-1) for pair in zip(row(rear), row(front)))
             )
         sums_r, sums_f = panel_sums(*rear), panel_sums(*front)
         return {k: sums_r[k] + sums_f[k] for k in sums_r}
