@@ -317,29 +317,40 @@ def _contact_integrals(
         out["side_force"] = jnp.sum(weight * lateral, axis=(-2, -1))
         return out
 
+    def rows(part, lead):
+        """Arrays against (panel, node) as one row of panels x nodes per state."""
+        trailing = jnp.broadcast_shapes(*(jnp.shape(x)[-2:] for x in part))
+        flat = lead + (1, trailing[0] * trailing[1])
+        return [jnp.broadcast_to(x, lead + trailing).reshape(flat) for x in part]
+
+    def leading(part):
+        return jnp.broadcast_shapes(*(jnp.shape(x)[:-2] for x in part))
+
     def node_sums():
-        arc_r = start_r - width_r * u_r
+        # For derivatives (`concatenate_panels`), the rear panels' inputs and then
+        # all seven panels as one row of panels x nodes per state: XLA:CPU compiles
+        # the derivative passes' loops over 3 or 7 panels of 8 nodes to scalar
+        # code, rows of 24 and 56 to vector code (session 18: a sweep's gradient
+        # ~30 % faster on one core, fits not slower; benchmarks/README.md).
+        rear_in = (start_r, width_r, u_r, w_r, eq_start, eq_width)
+        if concatenate_panels:
+            rear_in = rows(rear_in, leading(rear_in))
+        start, width, u, weight, eq_0, eq_1 = rear_in
+        arc_r = start - width * u
         sin_r, vers_r = sin_versine(arc_r, grade)
-        sigma_r = stress(*sin_versine(eq_start + eq_width * u_r, grade))
+        sigma_r = stress(*sin_versine(eq_0 + eq_1 * u, grade))
         arc_f = start_f - width_f * u_f
         sin_f_, vers_f = sin_versine(arc_f, grade)
         sigma_f = stress(sin_f_, vers_f)
-        rear = (arc_r, sin_r, vers_r, sigma_r, width_r * w_r)
+        rear = (arc_r, sin_r, vers_r, sigma_r, width * weight)
         front = (arc_f, sin_f_, vers_f, sigma_f, width_f * w_f)
         if concatenate_panels:
-            # One row of panels x nodes per state: XLA:CPU compiles the derivative
-            # passes' loops over 3 or 7 panels of 8 nodes to scalar code, and a row of
-            # 56 to vector code (session 18: a sweep's gradient 20 % faster, fits not
-            # slower; benchmarks/README.md).
-            lead = jnp.broadcast_shapes(*(jnp.shape(x)[:-2] for x in rear + front))
-
-            def row(part):
-                trailing = jnp.broadcast_shapes(*(jnp.shape(x)[-2:] for x in part))
-                flat = lead + (1, trailing[0] * trailing[1])
-                return [jnp.broadcast_to(x, lead + trailing).reshape(flat) for x in part]
-
+            lead = leading(rear + front)
             return panel_sums(
-                *(jnp.concatenate(pair, axis=-1) for pair in zip(row(rear), row(front)))
+                *(
+                    jnp.concatenate(pair, axis=-1)
+                    for pair in zip(rows(rear, lead), rows(front, lead))
+                )
             )
         sums_r, sums_f = panel_sums(*rear), panel_sums(*front)
         return {k: sums_r[k] + sums_f[k] for k in sums_r}
