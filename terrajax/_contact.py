@@ -327,23 +327,23 @@ def _contact_integrals(
         return jnp.broadcast_shapes(*(jnp.shape(x)[:-2] for x in part))
 
     def node_sums():
-        # For derivatives (`concatenate_panels`), the rear panels' inputs and then
-        # all seven panels as one row of panels x nodes per state: XLA:CPU compiles
-        # the derivative passes' loops over 3 or 7 panels of 8 nodes to scalar
-        # code, rows of 24 and 56 to vector code (session 18: a sweep's gradient
-        # ~30 % faster on one core, fits not slower; benchmarks/README.md).
+        # Every panel's inputs as one row of panels x nodes per state, not (panel,
+        # node): XLA:CPU compiles loops over 3 or 7 panels of 8 nodes to scalar code
+        # in derivative passes, and vectorises rows of 24, 32 or 56 (session 18: a
+        # sweep's gradient ~30 % faster on one core, `wheel_forces` ~10 %, fits not
+        # slower; benchmarks/README.md).
         rear_in = (start_r, width_r, u_r, w_r, eq_start, eq_width)
-        if concatenate_panels:
-            rear_in = rows(rear_in, leading(rear_in))
-        start, width, u, weight, eq_0, eq_1 = rear_in
-        arc_r = start - width * u
+        r_start, r_width, r_u, r_weight, r_eq0, r_eq1 = rows(rear_in, leading(rear_in))
+        front_in = (start_f, width_f, u_f, w_f)
+        f_start, f_width, f_u, f_weight = rows(front_in, leading(front_in))
+        arc_r = r_start - r_width * r_u
         sin_r, vers_r = sin_versine(arc_r, grade)
-        sigma_r = stress(*sin_versine(eq_0 + eq_1 * u, grade))
-        arc_f = start_f - width_f * u_f
+        sigma_r = stress(*sin_versine(r_eq0 + r_eq1 * r_u, grade))
+        arc_f = f_start - f_width * f_u
         sin_f_, vers_f = sin_versine(arc_f, grade)
         sigma_f = stress(sin_f_, vers_f)
-        rear = (arc_r, sin_r, vers_r, sigma_r, width * weight)
-        front = (arc_f, sin_f_, vers_f, sigma_f, width_f * w_f)
+        rear = (arc_r, sin_r, vers_r, sigma_r, r_width * r_weight)
+        front = (arc_f, sin_f_, vers_f, sigma_f, f_width * f_weight)
         if concatenate_panels:
             lead = leading(rear + front)
             return panel_sums(
