@@ -116,6 +116,33 @@ def test_the_two_panel_layouts_give_the_same_integrals(at_sinkage_cases, nodes):
         assert np.max(np.abs(np.asarray(n) - np.asarray(apart["normal_force"])) / scale) <= 1e-13
 
 
+# Known exceedances of the default level (docs/model.md, "A wider scan"; found by
+# `scripts/envelope_scan.py`): braking states whose rear j_x root lies just above
+# theta_r, so that the middle rear panel is 15-140 times wider than its distance
+# to theta_r, where the stress is singular. SciPy puts them 3.1e-7 and 1.8e-7 of
+# the load from the default level. Grading that panel (S(u) = u^2) brings both
+# inside 1e-7 but was not adopted (benchmarks/README.md, session 19). Strict: a
+# kernel that meets the contract here makes these fail, and the marker goes.
+CROWDED_REAR_STATES = [
+    # (preset, slip, slip_angle, radius, width, sinkage)
+    ("wong-clayey-soil", -0.0779283, -0.1734861, 0.4488639, 0.1788880, 0.1135432),
+    ("wong-snow-us", -0.0862526, -0.2924988, 0.3055200, 0.1710214, 0.0820860),
+]
+
+
+@pytest.mark.xfail(strict=True, reason="known exceedance: a crowded inner rear panel")
+@pytest.mark.parametrize("state", CROWDED_REAR_STATES, ids=lambda s: s[0])
+def test_a_rear_root_next_to_theta_r_keeps_the_default_level(state):
+    name, slip, beta, radius, width, sinkage = state
+    theirs = ref.forces_at_sinkage(ref_soil(name), radius, width, sinkage, slip, beta)
+    ours = tj.forces_at_sinkage(
+        tj.soils.get(name), tj.Wheel(radius=radius, width=width), sinkage, slip, beta
+    )
+    scale = max(abs(theirs[k]) for k in FORCES[:3])
+    for k, e in scale_errors(ours, theirs, radius, scale).items():
+        assert e <= DEFAULT_TOL, (k, e)
+
+
 def test_forces_at_sinkage_float32(at_sinkage_cases):
     soils, slip, beta, radius, width, sinkage, theirs = at_sinkage_cases
     ours = tj.forces_at_sinkage(
