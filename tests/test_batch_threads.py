@@ -86,11 +86,14 @@ def test_a_traced_batch_is_one_call(threads, monkeypatch):
     assert not split
     eager = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, 0.1).drawbar_pull
     assert split
-    # Two programs (one call, and bucketed parts) of the same arithmetic: per
-    # state equal to rounding (measured 2e-15 of the load at the suite's flags
-    # and at XLA's defaults; 1.6e-8 while the classic emitters at -O0 ran with
-    # YNN fusions off, the miscompile `terrajax._jit` now avoids).
-    np.testing.assert_allclose(traced, eager, rtol=0, atol=1e-12 * 40.0)
+    # Two programs (one call, and bucketed parts) of the same solve. At XLA's
+    # default flags they agree to 2e-15 of the load. At the suite's flags (the
+    # classic emitters at -O0) XLA can round one fine residual of the composed
+    # solve ~1e-9 differently (benchmarks/README.md, Session 19: sinkages 5e-9
+    # relative apart in 4 of 4096 braking states), and each solve may then stop
+    # anywhere inside its residual tolerance (5e-8 of the load). So both must
+    # agree to the default level's contract, 1e-7 of the load, not to rounding.
+    np.testing.assert_allclose(traced, eager, rtol=0, atol=1e-7 * 40.0)
 
 
 def test_a_large_sweep_runs_in_parts_written_in_place(threads, monkeypatch):
