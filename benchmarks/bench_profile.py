@@ -96,6 +96,12 @@ def _fused_chain(y):
 CALLS = ("jit", "pjit", "closed_call", "custom_jvp_call", "custom_vjp_call", "checkpoint", "remat")
 
 
+def _one_trip(eqn) -> bool:
+    """A loop of terrajax's that materialises values: one trip, never counted in
+    `_while_trips` (its name scope, `terrajax._materialize`)."""
+    return "materialized" in str(eqn.source_info.name_stack)
+
+
 def _while_trips(closed, *args) -> list[int]:
     """Iterations of each while loop, in the order they run, of one evaluation.
 
@@ -117,7 +123,7 @@ def _while_trips(closed, *args) -> list[int]:
             if eqn.primitive.name in CALLS and inner is not None:
                 closed = hasattr(inner, "consts")
                 out = run(inner.jaxpr if closed else inner, inner.consts if closed else [], vals)
-            elif eqn.primitive.name == "while":
+            elif eqn.primitive.name == "while" and not _one_trip(eqn):
                 p = eqn.params
                 nc, nb = p["cond_nconsts"], p["body_nconsts"]
                 cond, body = p["cond_jaxpr"], p["body_jaxpr"]
@@ -169,7 +175,7 @@ def _census(jaxpr, trips, mult: float = 1.0, counts=None) -> Counter:
             m = mult * eqn.params["length"]
             sub = [eqn.params["jaxpr"].jaxpr]
         elif name == "while":
-            m = mult * next(trips)
+            m = mult * (1 if _one_trip(eqn) else next(trips))
             sub = [eqn.params["body_jaxpr"].jaxpr, eqn.params["cond_jaxpr"].jaxpr]
         else:
             for v in eqn.params.values():

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from ._fastmath import acos_one_minus, sin_cos_bounded
 
-__all__ = ["jx_crossings", "sorted_descending"]
+__all__ = ["jx_crossings", "split_rear_panel", "sorted_descending"]
 
 
 def jx_crossings(theta_f, theta_r, theta_m, sin_f, q, driving, steps: int = 4):
@@ -36,11 +36,11 @@ def jx_crossings(theta_f, theta_r, theta_m, sin_f, q, driving, steps: int = 4):
     states of the contract's envelope, and with grousers and skid reversal);
     from the midpoint alone ten steps were needed.
 
-    Returns (rear_cuts, front_root, has_front_root, has_rear_root): `rear_cuts` in [theta_r,
-    theta_m] is the rear-region root if there is one, else the region's
-    midpoint; `front_root` the root in [theta_m, theta_f] where
-    `has_front_root`. When both roots fall in the rear region the one nearer
-    theta_m is left to its panel's rule.
+    Returns (rear_cuts, front_root, has_front_root, has_rear_root,
+    first_is_root): `rear_cuts`, ascending in [theta_r, theta_m], are the
+    rear-region roots, or the region's thirds where there are none;
+    `front_root` is the root in [theta_m, theta_f] where `has_front_root`;
+    `first_is_root` says whether the lower rear cut is a root.
     """
     # No gradient flows through breakpoints (the integrand is continuous there).
     theta_f, theta_r, theta_m, sin_f, q, driving = jax.lax.stop_gradient(
@@ -90,7 +90,49 @@ def jx_crossings(theta_f, theta_r, theta_m, sin_f, q, driving, steps: int = 4):
     cut_b = jnp.where(has_b, root_b, theta_r + span / 3.0)
     cut_a = jnp.where(rear_a, root_a, theta_r + span * (2.0 / 3.0))
     rear_cuts = (jnp.minimum(cut_a, cut_b), jnp.maximum(cut_a, cut_b))
-    return jax.lax.stop_gradient((rear_cuts, root_a, has_a & ~rear_a, has_b | rear_a))
+    first_is_root = jnp.where(cut_a < cut_b, rear_a, has_b)
+    return jax.lax.stop_gradient(
+        (rear_cuts, root_a, has_a & ~rear_a, has_b | rear_a, first_is_root)
+    )
+
+
+def split_rear_panel(theta_r, cuts, theta_m, first_is_root):
+    """The rear region's three inner edges: `cuts` and a cut in its worst panel.
+
+    The panels [theta_r, c1], [c1, c2], [c2, theta_m] (`cuts` = (c1, c2) from
+    `jx_crossings`) get a fourth by splitting the one that Gauss-Legendre
+    integrates worst:
+      * panel 0 (graded u^3 at theta_r, so coarsest at its far end) at its
+        midpoint; its width counts twice where it ends at a j_x root, else
+        1.5 times (so that the region's thirds, where there is no root, are
+        split there by a margin, not by rounding);
+      * an inner panel [a, b] at the geometric mean of its distances to
+        theta_r, theta_r + sqrt((a - theta_r)(b - theta_r)); its width counts
+        times width / (4 (a - theta_r)) where that exceeds 1, since the stress
+        law's branch point at theta_r lies that close before it (a j_x root
+        just above theta_r; `terrajax._rules.crowded_rear_rule` grades what
+        stays crowded).
+    Measured on 5 x 20 000 states of the contract's envelope against the
+    reference grade (`scripts/envelope_scan.py`): 20 beyond 1e-7 of the load
+    with three rear panels (worst 4.3e-6), none in the rear region with four
+    and the crowded rule (docs/model.md).
+
+    Returns the three inner edges, ascending (no gradient).
+    """
+    theta_r, theta_m, first_is_root = jax.lax.stop_gradient((theta_r, theta_m, first_is_root))
+    c1, c2 = jax.lax.stop_gradient(cuts)
+    d1, d2, d3 = c1 - theta_r, c2 - theta_r, theta_m - theta_r
+    w0, w1, w2 = d1, c2 - c1, theta_m - c2
+    tiny = jnp.finfo(jnp.result_type(d1)).tiny
+    bad0 = jnp.where(first_is_root, 2.0, 1.5) * w0
+    bad1 = w1 * jnp.maximum(1.0, w1 / jnp.maximum(4.0 * d1, tiny))
+    bad2 = w2 * jnp.maximum(1.0, w2 / jnp.maximum(4.0 * d2, tiny))
+    split = jnp.where(
+        (bad0 >= bad1) & (bad0 >= bad2),
+        theta_r + 0.5 * w0,
+        theta_r + jnp.where(bad1 >= bad2, jnp.sqrt(d1 * d2), jnp.sqrt(d2 * d3)),
+    )
+    return sorted_descending(*jnp.broadcast_arrays(c1, c2, split))[::-1]
 
 
 def sorted_descending(a, b, c):

@@ -47,11 +47,12 @@ import jax
 import jax.numpy as jnp
 
 from ._angles import contact_angles, slip_kinematics
-from ._breakpoints import jx_crossings, sorted_descending
+from ._breakpoints import jx_crossings, sorted_descending, split_rear_panel
 from ._fastmath import fast_exp, sin_versine
+from ._materialize import materialized
 from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, stress_exponent
 from ._params import Soil, Wheel
-from ._rules import panel_rules
+from ._rules import crowded_rear_rule, panel_rules
 
 __all__ = [
     "contact_integrals",
@@ -182,7 +183,7 @@ def _contact_integrals(
         kappa_cos = jnp.where(driving, rho_s - (1.0 - slip) * cos_f, (rho_s * q - cos_t0) * w)
         rate = r * jnp.maximum(jnp.abs(kappa_cos), kappa * jnp.abs(tan_beta) * k_x / k_y)
         # sin(theta_t) = sin(theta_f) - chord_t, exactly.
-        rear_cuts, front_root, has_front_root, has_rear_root = jx_crossings(
+        rear_cuts, front_root, has_front_root, has_rear_root, first_is_root = jx_crossings(
             theta_f - c_t, theta_r, theta_m, sin_f - chord_t, rho_s * q, driving
         )
         # Front cuts, as offsets from theta_f: one at a few e-folding widths of the
@@ -229,6 +230,9 @@ def _contact_integrals(
                 jnp.where(move, theta_m - excess, rear_cuts[1]),
             )
         )
+        # A fourth rear panel splits the worst of the three; the cut logic is
+        # materialised once per state (`terrajax._materialize`).
+        rear_cuts = materialized(*split_rear_panel(theta_r, rear_cuts, theta_m, first_is_root))
         # Offsets from theta_f, decreasing: the front panels' inner edges. The
         # integrand is continuous at every cut but theta_t of a locked wheel, where
         # the shear factor jumps from -1 to +1: that cut keeps its gradient, so the
@@ -242,6 +246,11 @@ def _contact_integrals(
         u_r, w_r, u_f, w_f = (
             jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
             for a, b in zip(paper_rule, reversal_rule)
+        )
+        # The reversal rule (the smoothstep) already clusters nodes at both ends.
+        crowded_u, crowded_w = (
+            jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
+            for a, b in zip(crowded_rear_rule(nodes), reversal_rule[:2])
         )
         # Panels as arc = theta_f - theta = start - width * S(u), and (rear
         # only) the stress law's offset theta_f - theta_e = (theta - theta_r)
@@ -334,6 +343,15 @@ def _contact_integrals(
         # slower; benchmarks/README.md).
         rear_in = (start_r, width_r, u_r, w_r, eq_start, eq_width)
         r_start, r_width, r_u, r_weight, r_eq0, r_eq1 = rows(rear_in, leading(rear_in))
+        if not coarse:
+            # An inner rear panel wider than 4x its distance to theta_r (the
+            # equivalent offsets scale both alike) is graded towards its start
+            # (`crowded_rear_rule`); a test per node on the row's own values is
+            # the cheap form (a per-state flag had XLA rebuild the cuts in the
+            # node loop, 14-30 % slower; session 19).
+            c_u, c_w = rows((crowded_u, crowded_w), leading((crowded_u, crowded_w)))
+            crowded = r_eq1 > 4.0 * r_eq0
+            r_u, r_weight = jnp.where(crowded, c_u, r_u), jnp.where(crowded, c_w, r_weight)
         front_in = (start_f, width_f, u_f, w_f)
         f_start, f_width, f_u, f_weight = rows(front_in, leading(front_in))
         arc_r = r_start - r_width * r_u

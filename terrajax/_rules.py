@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["gauss_legendre", "panel_rules"]
+__all__ = ["gauss_legendre", "panel_rules", "crowded_rear_rule"]
 
 
 def gauss_legendre(nodes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -24,7 +24,7 @@ def panel_rules(nodes: int, reversal: bool) -> tuple[np.ndarray, ...]:
     """Nodes S(u_i) and weights w_i S'(u_i) per panel on [0, 1] (float64 NumPy).
 
     Returns (rear nodes, rear weights, front nodes, front weights), of shapes
-    (3, nodes) and (4, nodes). Rear panel 0 starts at theta_r (u = 0), front
+    (4, nodes) each. Rear panel 0 starts at theta_r (u = 0), front
     panel 3 ends at theta_f (u = 1): those two ends are singular (module
     docstring; `terrajax._contact`). `reversal`: the rule of states with a skid
     reversal.
@@ -42,6 +42,21 @@ def panel_rules(nodes: int, reversal: bool) -> tuple[np.ndarray, ...]:
     at_rear = (u**a, w * a * u ** (a - 1))
     a = front_power
     at_front = (1.0 - v**a, w * a * v ** (a - 1))
-    rear = [at_rear, inner, inner]
+    rear = [at_rear, inner, inner, inner]
     front = [inner, inner, inner, at_front]
     return tuple(np.stack([rule[i] for rule in side]) for side in (rear, front) for i in (0, 1))
+
+
+def crowded_rear_rule(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rear rule of a panel that starts next to theta_r (float64 NumPy).
+
+    Returns (nodes, weights) of shape (4, nodes): rear panel 0 as in
+    `panel_rules`, the inner panels graded towards their start, S(u) = u^2.
+    An inner panel much wider than its distance d to theta_r has the stress
+    law's branch point at a relative distance d / width before its start;
+    u^2 moves it to sqrt(d / width) (`terrajax._breakpoints.split_rear_panel`).
+    """
+    u, w = gauss_legendre(nodes)
+    rear_u, rear_w = panel_rules(nodes, False)[:2]
+    graded = (u * u, 2.0 * w * u)
+    return tuple(np.stack([r[0]] + [g] * (len(r) - 1)) for r, g in zip((rear_u, rear_w), graded))

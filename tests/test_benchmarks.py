@@ -106,13 +106,14 @@ def test_op_census_counts_the_kernel_work():
         return c["exp"] + c["fast_exp"]
 
     base = census(1, 1)
-    # Every fine evaluation takes two exponentials (stress and shear) at each
-    # of the 7 x nodes points, a coarse one at 2 x nodes; the final forces too.
-    assert exps(base) >= 2 * 7 * nodes
-    assert exps(census(1, 2)) - exps(base) >= 2 * 7 * nodes
-    assert 2 * 2 * nodes <= exps(census(2, 1)) - exps(base) < 2 * 7 * nodes
-    assert census(1, 2)["fast_exp"] - base["fast_exp"] >= 2 * 7 * nodes  # F_z's are polynomial
+    # Every fine evaluation takes two exponentials (stress and shear) at each of
+    # the 8 x nodes points (4 rear, 4 front panels), a coarse one at 2 x nodes;
+    # the final forces too.
+    assert exps(base) >= 2 * 8 * nodes
+    assert exps(census(1, 2)) - exps(base) >= 2 * 8 * nodes
+    assert 2 * 2 * nodes <= exps(census(2, 1)) - exps(base) < 2 * 8 * nodes
+    assert census(1, 2)["fast_exp"] - base["fast_exp"] >= 2 * 8 * nodes  # F_z's are polynomial
     # The per-node trigonometry is polynomial: what remains of sin/cos/log is
     # per state (angles, moduli), far below one call per node.
     c3 = census(3, 3)
-    assert c3["sin"] + c3["cos"] + c3["log"] < 7 * nodes
+    assert c3["sin"] + c3["cos"] + c3["log"] < 8 * nodes

@@ -116,28 +116,51 @@ def test_the_two_panel_layouts_give_the_same_integrals(at_sinkage_cases, nodes):
         assert np.max(np.abs(np.asarray(n) - np.asarray(apart["normal_force"])) / scale) <= 1e-13
 
 
-# Known exceedances of the default level (docs/model.md, "A wider scan"; found by
-# `scripts/envelope_scan.py`): braking states whose rear j_x root lies just above
-# theta_r, so that the middle rear panel is 15-140 times wider than its distance
-# to theta_r, where the stress is singular. SciPy puts them 3.1e-7 and 1.8e-7 of
-# the load from the default level. Grading that panel (S(u) = u^2) brings both
-# inside 1e-7 but was not adopted (benchmarks/README.md, session 19). Strict: a
-# kernel that meets the contract here makes these fail, and the marker goes.
-CROWDED_REAR_STATES = [
-    # (preset, slip, slip_angle, radius, width, sinkage)
-    ("wong-clayey-soil", -0.0779283, -0.1734861, 0.4488639, 0.1788880, 0.1135432),
-    ("wong-snow-us", -0.0862526, -0.2924988, 0.3055200, 0.1710214, 0.0820860),
-]
+# States of the envelope whose rear region three panels did not resolve
+# (docs/model.md, "A wider scan"; found by `scripts/envelope_scan.py`, seeds 1-5):
+# SciPy put their default-level errors at 1.4e-7 to 2.7e-6 of the load then.
+# Braking, each with a j_x root that makes one rear panel hard: just above
+# theta_r, where the stress is singular (a crowded inner panel, 15-2000 times
+# wider than its distance to theta_r), at a near-double root that ends a wide
+# panel 0, or just below theta_m (a wide middle panel).
+_SOIL_2399 = dict(
+    c=4123.227971063017, phi=0.5252569582637757, kc=8689.277805906477, kphi=291432.8942537559,
+    n=0.6114209918086407, kx0=0.025307710300053486, kx1=0.013296615426483272,
+    ky0=0.042458436630925495, ky1=0.03733527025590868, rho=1717.722195330285,
+    a0=0.7307644620244903, a1=-0.13955336860189776, lam=0.970637832096913,
+)  # fmt: skip
+_SOIL_7055 = dict(
+    c=3863.3166878324273, phi=0.7221550854365463, kc=6887.817862194432, kphi=1745009.226056712,
+    n=0.8454892057616115, kx0=0.006237220082080261, kx1=0.01291018958744742,
+    ky0=0.033244472836933846, ky1=0.03912502124353764, rho=1881.5312175454671,
+    a0=0.3866118922027635, a1=0.14848368576588472, lam=0.9206106208878807,
+)  # fmt: skip
+_SOIL_2477 = dict(
+    c=4159.791673376866, phi=0.40954631716758816, kc=3946.353402573235, kphi=1098355.2954148427,
+    n=0.6064686376265348, kx0=0.02248434303071616, kx1=0.004292317047959948,
+    ky0=0.013133332116952168, ky1=0.046754811611369046, rho=1551.171105680739,
+    a0=0.6881636108522124, a1=0.0857974833617437, lam=0.5985841034211045,
+)  # fmt: skip
+HARD_REAR_STATES = {
+    # id: (preset name or soil fields, slip, slip_angle, radius, width, sinkage)
+    "crowded-clay": ("wong-clayey-soil", -0.0779283, -0.1734861, 0.4488639, 0.1788880, 0.1135432),
+    "crowded-snow": ("wong-snow-us", -0.0862526, -0.2924988, 0.3055200, 0.1710214, 0.0820860),
+    "crowded-clay-2": ("wong-clayey-soil", -0.1349766, 0.1092792, 0.2258033, 0.1729442, 0.0957335),
+    "crowded-snow-2": ("wong-snow-us", -0.1440032, -0.3013652, 0.4026054, 0.0716182, 0.1772859),
+    "crowded-random": (_SOIL_2477, -0.0798412, -0.6096320, 0.2563351, 0.1685070, 0.0738172),
+    "near-double-root": (_SOIL_7055, -0.1515528, 0.2163769, 0.4868974, 0.1948466, 0.2806225),
+    "root-below-theta-m": (_SOIL_2399, -0.4391542, -0.5070640, 0.4764574, 0.1676491, 0.2651497),
+}  # fmt: skip
 
 
-@pytest.mark.xfail(strict=True, reason="known exceedance: a crowded inner rear panel")
-@pytest.mark.parametrize("state", CROWDED_REAR_STATES, ids=lambda s: s[0])
-def test_a_rear_root_next_to_theta_r_keeps_the_default_level(state):
-    name, slip, beta, radius, width, sinkage = state
-    theirs = ref.forces_at_sinkage(ref_soil(name), radius, width, sinkage, slip, beta)
-    ours = tj.forces_at_sinkage(
-        tj.soils.get(name), tj.Wheel(radius=radius, width=width), sinkage, slip, beta
+@pytest.mark.parametrize("state", HARD_REAR_STATES.values(), ids=HARD_REAR_STATES.keys())
+def test_hard_rear_regions_keep_the_default_level(state):
+    soil, slip, beta, radius, width, sinkage = state
+    theirs_soil, our_soil = (
+        (ref_soil(soil), tj.soils.get(soil)) if isinstance(soil, str) else (soil, tj.Soil(**soil))
     )
+    theirs = ref.forces_at_sinkage(theirs_soil, radius, width, sinkage, slip, beta)
+    ours = tj.forces_at_sinkage(our_soil, tj.Wheel(radius=radius, width=width), sinkage, slip, beta)
     scale = max(abs(theirs[k]) for k in FORCES[:3])
     for k, e in scale_errors(ours, theirs, radius, scale).items():
         assert e <= DEFAULT_TOL, (k, e)
@@ -449,3 +472,15 @@ def test_coarse_normal_force_and_one_fine_step():
     np.testing.assert_allclose(coarse, theirs, rtol=2e-6)
     with pytest.raises(ValueError, match="normal_only=True"):
         tj.kernels.contact_integrals(REGOLITH, PAPER_WHEEL, 0.01, 0.2, 0.1, tj.EARTH, coarse=True)
+
+
+def test_materialized_values_are_their_inputs():
+    """The one-trip loop that materialises the rear cuts returns its inputs, also
+    where the first element (its trip counter's seed) is NaN or infinite."""
+    from terrajax._materialize import materialized
+
+    for first in (np.nan, np.inf, -2.5):
+        x, y = jnp.array([first, 1.0, np.inf]), jnp.arange(3.0)
+        a, b = jax.jit(materialized)(x, y)
+        np.testing.assert_array_equal(a, x)
+        np.testing.assert_array_equal(b, y)

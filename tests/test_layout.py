@@ -47,6 +47,8 @@ WHITE_BOX = {
     "libm on its stated range (internal: the kernel's building blocks)",
     ("tests/test_contact.py", "terrajax._sinkage"): "the compiled kernel's cache size "
     "(shape buckets)",
+    ("tests/test_contact.py", "terrajax._materialize"): "the one-trip loop's values at "
+    "NaN and infinite trip seeds (internal: no public use)",
     ("tests/test_limits.py", "terrajax._force_balance"): "counts kernel traces per solver",
     ("tests/test_limits.py", "terrajax._climb"): "counts kernel traces per solver",
     ("tests/test_limits.py", "terrajax._crossing"): "counts kernel traces per solver",
