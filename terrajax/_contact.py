@@ -10,8 +10,9 @@ Quadrature. The integrands over [theta_r, theta_f] are piecewise smooth:
   * when braking (s < 0), j_x can change sign inside the patch (at most
     twice); the Janosi factor sign(j)(1 - exp(-|j|/k)) is C^1 but not C^2
     there.
-So the patch is cut at theta_m into three rear panels (at the j_x zero
-crossings, or at thirds where there is none) and four front panels graded
+So the patch is cut at theta_m into four rear panels (at the j_x zero
+crossings, or at thirds where there is none, and one more cut in the worst
+of those three, `split_rear_panel`) and four front panels graded
 towards theta_f, where the shear factor rises through a thin layer (one cut
 moved onto a front j_x crossing); see docs/model.md. Each panel is
 integrated with Gauss-Legendre after a change of variables theta = a +
@@ -22,7 +23,9 @@ exponentially there; only the two outer panels end at the singularity
 powers grade the nodes and leave the rest of the panel polynomial in u (a
 non-integer power would not): S(u) = u^3 at theta_r (u^n becomes
 u^(3n+2)), S(u) = 1 - (1 - u)^2 at theta_f, where the shear layer also lies
-(u^n becomes u^(2n+1)). States with a skid reversal (`Soil.skid_transition`)
+(u^n becomes u^(2n+1)). An inner rear panel much wider than its distance
+to theta_r (a j_x root just above it) is graded towards its start, S(u) =
+u^2 (`crowded_rear_rule`). States with a skid reversal (`Soil.skid_transition`)
 have shear layers on both sides of the cut theta_t and so keep nodes
 clustered at both ends of every inner panel (the cubic smoothstep
 3u^2 - 2u^3), with the power 2 at the outer ends. Measured worst errors
@@ -61,7 +64,7 @@ __all__ = [
     "REFERENCE_NODES",
 ]
 
-#: Gauss-Legendre nodes per panel (seven panels per patch). Eight doubles are
+#: Gauss-Legendre nodes per panel (eight panels per patch). Eight doubles are
 #: one AVX-512 vector: 12 nodes cost nearly what 16 do (measured).
 DEFAULT_NODES = 8
 #: Nodes per panel of the reference-grade level (error <= 1e-10 of the load).
@@ -96,9 +99,9 @@ def _contact_integrals(
 ):
     """The force integrals of SPEC §5 at a sinkage (elementwise, no validation).
 
-    The patch [theta_r, theta_f] is cut into three rear panels between
+    The patch [theta_r, theta_f] is cut into four rear panels between
     theta_r and theta_m and four front panels between theta_m and theta_f
-    (module docstring; `jx_crossings`); every panel gets `nodes`
+    (module docstring; `jx_crossings`, `split_rear_panel`); every panel gets `nodes`
     Gauss-Legendre points after the substitution of `panel_rules`. Rear
     panels evaluate the stress law at the equivalent angle, front panels at
     the angle itself.

@@ -117,7 +117,7 @@ def forces_at_sinkage(
         slip: Slip ratio s in [-1, 1] (driving > 0, braking < 0).
         slip_angle: beta, rad, |beta| < pi/2.
         gravity: m/s^2 (bulldozing term only).
-        nodes: Gauss-Legendre nodes per panel (7 panels).
+        nodes: Gauss-Legendre nodes per panel (8 panels).
 
     Returns:
         `WheelForces`.

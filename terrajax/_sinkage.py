@@ -8,7 +8,7 @@ iteration (values only) in two phases:
 
 1. On a coarse F_z: two panels of 8 nodes, [theta_r, theta_m] and
    [theta_m, theta_f], graded at their singular ends (2 of the fine
-   quadrature's 7 rows of nodes; `contact_integrals(..., coarse=True)`).
+   quadrature's 8 rows of nodes; `contact_integrals(..., coarse=True)`).
    F_z, unlike the other forces, hardly sees the thin shear layers and
    j_x kinks that the fine panels resolve: on the benchmark's states it
    agrees with the fine quadrature to 8e-7 at the roots (median 1e-8), on
@@ -335,7 +335,7 @@ def wheel_forces(
         slip: Slip ratio s in [-1, 1]; s = -1 is the locked wheel.
         slip_angle: beta, rad, |beta| < pi/2.
         gravity: m/s^2 (bulldozing term only).
-        nodes: Gauss-Legendre nodes per panel (7 panels); static.
+        nodes: Gauss-Legendre nodes per panel (8 panels); static.
         throw: when the result is concrete (not traced), raise if any state's
             solve failed. Traced results never raise: read `status`.
 
