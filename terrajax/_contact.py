@@ -23,10 +23,11 @@ exponentially there; only the two outer panels end at the singularity
 powers grade the nodes and leave the rest of the panel polynomial in u (a
 non-integer power would not): S(u) = u^3 at theta_r (u^n becomes
 u^(3n+2)), S(u) = 1 - (1 - u)^2 at theta_f, where the shear layer also lies
-(u^n becomes u^(2n+1)). An inner rear panel much wider than its distance
-to theta_r (a j_x root just above it) is graded towards its start, S(u) =
-u^2 (`crowded_rear_rule`). States with a skid reversal (`Soil.skid_transition`)
-have shear layers on both sides of the cut theta_t and so keep nodes
+(u^n becomes u^(2n+1)). An inner panel much wider than its distance to
+theta_r or theta_f (a j_x root next to that end) is graded towards it,
+S(u) = u^2 or 1 - (1 - u)^2 (`crowded_rules`). States with a skid reversal
+(`Soil.skid_transition`) have shear layers on both sides of the cut theta_t
+and so keep nodes
 clustered at both ends of every inner panel (the cubic smoothstep
 3u^2 - 2u^3), with the power 2 at the outer ends. Measured worst errors
 over the contract's envelope (480 random states, docs/model.md): 3.1e-8 of
@@ -55,7 +56,7 @@ from ._fastmath import fast_exp, sin_versine
 from ._materialize import materialized
 from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, stress_exponent
 from ._params import Soil, Wheel
-from ._rules import crowded_rear_rule, panel_rules
+from ._rules import crowded_rules, panel_rules
 
 __all__ = [
     "contact_integrals",
@@ -251,9 +252,9 @@ def _contact_integrals(
             for a, b in zip(paper_rule, reversal_rule)
         )
         # The reversal rule (the smoothstep) already clusters nodes at both ends.
-        crowded_u, crowded_w = (
+        crowded_u, crowded_w, crowded_fu, crowded_fw = (
             jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
-            for a, b in zip(crowded_rear_rule(nodes), reversal_rule[:2])
+            for a, b in zip(crowded_rules(nodes), reversal_rule)
         )
         # Panels as arc = theta_f - theta = start - width * S(u), and (rear
         # only) the stress law's offset theta_f - theta_e = (theta - theta_r)
@@ -349,7 +350,7 @@ def _contact_integrals(
         if not coarse:
             # An inner rear panel wider than 4x its distance to theta_r (the
             # equivalent offsets scale both alike) is graded towards its start
-            # (`crowded_rear_rule`); a test per node on the row's own values is
+            # (`crowded_rules`); a test per node on the row's own values is
             # the cheap form (a per-state flag had XLA rebuild the cuts in the
             # node loop, 14-30 % slower; session 19).
             c_u, c_w = rows((crowded_u, crowded_w), leading((crowded_u, crowded_w)))
@@ -357,6 +358,13 @@ def _contact_integrals(
             r_u, r_weight = jnp.where(crowded, c_u, r_u), jnp.where(crowded, c_w, r_weight)
         front_in = (start_f, width_f, u_f, w_f)
         f_start, f_width, f_u, f_weight = rows(front_in, leading(front_in))
+        if not coarse:
+            # The same in the front, towards theta_f: a panel wider than 4x the
+            # offset of its end (a j_x root just below theta_f); any factor in
+            # [2, 8] measured alike (docs/model.md).
+            c_u, c_w = rows((crowded_fu, crowded_fw), leading((crowded_fu, crowded_fw)))
+            crowded = f_width > 4.0 * (f_start - f_width)
+            f_u, f_weight = jnp.where(crowded, c_u, f_u), jnp.where(crowded, c_w, f_weight)
         arc_r = r_start - r_width * r_u
         sin_r, vers_r = sin_versine(arc_r, grade)
         sigma_r = stress(*sin_versine(r_eq0 + r_eq1 * r_u, grade))

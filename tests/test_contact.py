@@ -116,13 +116,15 @@ def test_the_two_panel_layouts_give_the_same_integrals(at_sinkage_cases, nodes):
         assert np.max(np.abs(np.asarray(n) - np.asarray(apart["normal_force"])) / scale) <= 1e-13
 
 
-# States of the envelope whose rear region three panels did not resolve
-# (docs/model.md, "A wider scan"; found by `scripts/envelope_scan.py`, seeds 1-5):
-# SciPy put their default-level errors at 1.4e-7 to 2.7e-6 of the load then.
-# Braking, each with a j_x root that makes one rear panel hard: just above
-# theta_r, where the stress is singular (a crowded inner panel, 15-2000 times
-# wider than its distance to theta_r), at a near-double root that ends a wide
-# panel 0, or just below theta_m (a wide middle panel).
+# States of the envelope beyond the default level before session 20 (docs/model.md,
+# "A wider scan"; found by `scripts/envelope_scan.py`, seeds 1-6): SciPy put them
+# at 1.6e-7 to 2.7e-6 of the load with three rear panels and ungraded inner
+# panels. Braking; most with a j_x root that makes one panel hard: just above
+# theta_r or just below theta_f, where the stress is singular (a crowded inner
+# panel, 15-2000 times wider than its distance to that end), at a near-double
+# root that ends a wide rear panel 0, or just below theta_m (a wide middle
+# panel); one near-locked with a thin longitudinal and a thicker lateral shear
+# layer at theta_f.
 _SOIL_2399 = dict(
     c=4123.227971063017, phi=0.5252569582637757, kc=8689.277805906477, kphi=291432.8942537559,
     n=0.6114209918086407, kx0=0.025307710300053486, kx1=0.013296615426483272,
@@ -141,7 +143,13 @@ _SOIL_2477 = dict(
     ky0=0.013133332116952168, ky1=0.046754811611369046, rho=1551.171105680739,
     a0=0.6881636108522124, a1=0.0857974833617437, lam=0.5985841034211045,
 )  # fmt: skip
-HARD_REAR_STATES = {
+_SOIL_13745 = dict(
+    c=4349.23007170696, phi=0.7435369809889351, kc=10426.262763342267, kphi=466400.98448819603,
+    n=1.066409016593696, kx0=0.005902830427268989, kx1=0.015261750527896035,
+    ky0=0.04338351055866964, ky1=0.031462206812619894, rho=1581.3323273449678,
+    a0=0.16866449988398757, a1=-0.042276732379804866, lam=0.9761559034765958,
+)  # fmt: skip
+HARD_STATES = {
     # id: (preset name or soil fields, slip, slip_angle, radius, width, sinkage)
     "crowded-clay": ("wong-clayey-soil", -0.0779283, -0.1734861, 0.4488639, 0.1788880, 0.1135432),
     "crowded-snow": ("wong-snow-us", -0.0862526, -0.2924988, 0.3055200, 0.1710214, 0.0820860),
@@ -150,11 +158,13 @@ HARD_REAR_STATES = {
     "crowded-random": (_SOIL_2477, -0.0798412, -0.6096320, 0.2563351, 0.1685070, 0.0738172),
     "near-double-root": (_SOIL_7055, -0.1515528, 0.2163769, 0.4868974, 0.1948466, 0.2806225),
     "root-below-theta-m": (_SOIL_2399, -0.4391542, -0.5070640, 0.4764574, 0.1676491, 0.2651497),
+    "root-below-theta-f": ("wong-clayey-soil", -0.2024866, 0.98769, 0.1723274, 0.0537418, 0.035088),
+    "two-front-layers": (_SOIL_13745, -0.9989641, -0.0269463, 0.4197776, 0.0855116, 0.0243093),
 }  # fmt: skip
 
 
-@pytest.mark.parametrize("state", HARD_REAR_STATES.values(), ids=HARD_REAR_STATES.keys())
-def test_hard_rear_regions_keep_the_default_level(state):
+@pytest.mark.parametrize("state", HARD_STATES.values(), ids=HARD_STATES.keys())
+def test_hard_panels_keep_the_default_level(state):
     soil, slip, beta, radius, width, sinkage = state
     theirs_soil, our_soil = (
         (ref_soil(soil), tj.soils.get(soil)) if isinstance(soil, str) else (soil, tj.Soil(**soil))
