@@ -110,7 +110,7 @@ def split_rear_panel(theta_r, cuts, theta_m, first_is_root):
         theta_r, theta_r + sqrt((a - theta_r)(b - theta_r)); its width counts
         times width / (4 (a - theta_r)) where that exceeds 1, since the stress
         law's branch point at theta_r lies that close before it (a j_x root
-        just above theta_r; `terrajax._rules.crowded_rules` grades what
+        just above theta_r; `terrajax._rules.crowded_rear_rule` grades what
         stays crowded).
     Measured on 5 x 20 000 states of the contract's envelope against the
     reference grade (`scripts/envelope_scan.py`): 20 beyond 1e-7 of the load

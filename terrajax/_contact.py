@@ -23,9 +23,11 @@ exponentially there; only the two outer panels end at the singularity
 powers grade the nodes and leave the rest of the panel polynomial in u (a
 non-integer power would not): S(u) = u^3 at theta_r (u^n becomes
 u^(3n+2)), S(u) = 1 - (1 - u)^2 at theta_f, where the shear layer also lies
-(u^n becomes u^(2n+1)). An inner panel much wider than its distance to
-theta_r or theta_f (a j_x root next to that end) is graded towards it,
-S(u) = u^2 or 1 - (1 - u)^2 (`crowded_rules`). States with a skid reversal
+(u^n becomes u^(2n+1)). An inner rear panel much wider than its distance
+to theta_r (a j_x root just above it) is graded towards its start, S(u) =
+u^2 (`crowded_rear_rule`); a front j_x root just below theta_f, inside the
+shear layer's cut, takes that cut's place (the front panels then grade
+geometrically from the root). States with a skid reversal
 (`Soil.skid_transition`) have shear layers on both sides of the cut theta_t
 and so keep nodes
 clustered at both ends of every inner panel (the cubic smoothstep
@@ -56,7 +58,7 @@ from ._fastmath import fast_exp, sin_versine
 from ._materialize import materialized
 from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, stress_exponent
 from ._params import Soil, Wheel
-from ._rules import crowded_rules, panel_rules
+from ._rules import crowded_rear_rule, panel_rules
 
 __all__ = [
     "contact_integrals",
@@ -199,13 +201,19 @@ def _contact_integrals(
         # The cube root as exp(log / 3), both vectorised by XLA:CPU; its cbrt is a
         # scalar call (~10 ns), evaluated once per stacked cut (measured: one F_z
         # 425 -> 391 ns/state; the polynomial log here was slower, 470).
+        root_cut = theta_f - front_root
+        # A root inside the layer's cut replaces it, so that the next panel is not
+        # many times wider than its distance to theta_f, where the stress is
+        # singular (docs/model.md: 24x, 1.6e-7 of the load, before); floored where
+        # it is closer than 1e-6 of the region, which leaves a negligible panel.
+        deep = has_front_root & (root_cut < layer_cut) & (c_t <= 0)
+        layer_cut = jnp.where(deep, jnp.maximum(root_cut, 1e-6 * span), layer_cut)
         ratio = jnp.exp(jnp.log(span / layer_cut) / 3.0)
         g1, g2 = layer_cut * ratio, layer_cut * ratio * ratio
-        root_cut = theta_f - front_root
-        # Replace the geometric cut nearest the root (in log distance) by the
+        # Else replace the geometric cut nearest the root (in log distance) by the
         # root: g1 is the nearer where root_cut^2 < g1 g2 = layer_cut span.
-        use1 = has_front_root & (root_cut * root_cut < layer_cut * span)
-        use2 = has_front_root & ~use1
+        use1 = has_front_root & ~deep & (root_cut * root_cut < layer_cut * span)
+        use2 = has_front_root & ~deep & ~use1
         g1 = jnp.where(use1, root_cut, g1)
         g2 = jnp.where(use2, root_cut, g2)
         # With a skid reversal the cuts are: theta_t (the kink of j_x), the rear
@@ -252,9 +260,9 @@ def _contact_integrals(
             for a, b in zip(paper_rule, reversal_rule)
         )
         # The reversal rule (the smoothstep) already clusters nodes at both ends.
-        crowded_u, crowded_w, crowded_fu, crowded_fw = (
+        crowded_u, crowded_w = (
             jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
-            for a, b in zip(crowded_rules(nodes), reversal_rule)
+            for a, b in zip(crowded_rear_rule(nodes), reversal_rule[:2])
         )
         # Panels as arc = theta_f - theta = start - width * S(u), and (rear
         # only) the stress law's offset theta_f - theta_e = (theta - theta_r)
@@ -350,7 +358,7 @@ def _contact_integrals(
         if not coarse:
             # An inner rear panel wider than 4x its distance to theta_r (the
             # equivalent offsets scale both alike) is graded towards its start
-            # (`crowded_rules`); a test per node on the row's own values is
+            # (`crowded_rear_rule`); a test per node on the row's own values is
             # the cheap form (a per-state flag had XLA rebuild the cuts in the
             # node loop, 14-30 % slower; session 19).
             c_u, c_w = rows((crowded_u, crowded_w), leading((crowded_u, crowded_w)))
@@ -358,13 +366,6 @@ def _contact_integrals(
             r_u, r_weight = jnp.where(crowded, c_u, r_u), jnp.where(crowded, c_w, r_weight)
         front_in = (start_f, width_f, u_f, w_f)
         f_start, f_width, f_u, f_weight = rows(front_in, leading(front_in))
-        if not coarse:
-            # The same in the front, towards theta_f: a panel wider than 4x the
-            # offset of its end (a j_x root just below theta_f); any factor in
-            # [2, 8] measured alike (docs/model.md).
-            c_u, c_w = rows((crowded_fu, crowded_fw), leading((crowded_fu, crowded_fw)))
-            crowded = f_width > 4.0 * (f_start - f_width)
-            f_u, f_weight = jnp.where(crowded, c_u, f_u), jnp.where(crowded, c_w, f_weight)
         arc_r = r_start - r_width * r_u
         sin_r, vers_r = sin_versine(arc_r, grade)
         sigma_r = stress(*sin_versine(r_eq0 + r_eq1 * r_u, grade))

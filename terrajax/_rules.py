@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["gauss_legendre", "panel_rules", "crowded_rules"]
+__all__ = ["gauss_legendre", "panel_rules", "crowded_rear_rule"]
 
 
 def gauss_legendre(nodes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -47,28 +47,16 @@ def panel_rules(nodes: int, reversal: bool) -> tuple[np.ndarray, ...]:
     return tuple(np.stack([rule[i] for rule in side]) for side in (rear, front) for i in (0, 1))
 
 
-def crowded_rules(nodes: int) -> tuple[np.ndarray, ...]:
-    """The rules of panels that end next to a singular end (float64 NumPy).
+def crowded_rear_rule(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rear rule of a panel that starts next to theta_r (float64 NumPy).
 
-    Returns (rear nodes, rear weights, front nodes, front weights) as
-    `panel_rules`, with the inner panels graded towards the singular end:
-    S(u) = u^2 in the rear (towards theta_r at u = 0), 1 - (1 - u)^2 in the
-    front (towards theta_f at u = 1); the outer panels as in `panel_rules`.
-    An inner panel much wider than its distance d to that end (a j_x root
-    next to it) has the stress law's branch point at a relative distance
-    d / width beyond its end; the square moves it to about sqrt(d / width)
-    (`terrajax._breakpoints.split_rear_panel`).
+    Returns (nodes, weights) of shape (4, nodes): rear panel 0 as in
+    `panel_rules`, the inner panels graded towards their start, S(u) = u^2.
+    An inner panel much wider than its distance d to theta_r has the stress
+    law's branch point at a relative distance d / width before its start;
+    u^2 moves it to sqrt(d / width) (`terrajax._breakpoints.split_rear_panel`).
     """
     u, w = gauss_legendre(nodes)
-    rear_u, rear_w, front_u, front_w = panel_rules(nodes, False)
-    v = 1.0 - u
-    to_rear, to_front = (u * u, 2.0 * w * u), (1.0 - v * v, 2.0 * w * v)
-    rear = (
-        np.concatenate([r[:1], np.stack([g] * (len(r) - 1))])
-        for r, g in zip((rear_u, rear_w), to_rear)
-    )
-    front = (
-        np.concatenate([np.stack([g] * (len(f) - 1)), f[-1:]])
-        for f, g in zip((front_u, front_w), to_front)
-    )
-    return (*rear, *front)
+    rear_u, rear_w = panel_rules(nodes, False)[:2]
+    graded = (u * u, 2.0 * w * u)
+    return tuple(np.stack([r[0]] + [g] * (len(r) - 1)) for r, g in zip((rear_u, rear_w), graded))
