@@ -33,8 +33,15 @@ on a few states per call, so a first call is almost all compilation
 classic loop emitters and LLVM at -O0, with YNN fusions left on
 (`_NO_YNN`). Measured on the 2-core CPU (a 37-slope crossing
 `operating_point`): compile 9.5 -> 3.3 s, run 34 -> 158 ms,
-results equal to ~1e-16 relative (the same IEEE operations, less optimised
-code). Calls after those run a program compiled for throughput, so a loop of
+results equal to ~1e-16 relative there (the same IEEE operations, less
+optimised code). Not everywhere: in `wheel_forces`' composed sinkage solve
+the -O0 program rounds one fine residual ~1e-9 differently in a few braking
+states (session 19, benchmarks/README.md), so a sinkage can stop elsewhere
+inside the solve's residual tolerance: 4-6 of 4096 states up to 5.3e-9
+relative apart, within the default level's contract (1e-7 of the load).
+Classic emitters at -O1 would agree to 1e-15 but compile 3.1 s against
+2.0 s there; the latency tier keeps -O0, since its point is the compile.
+Calls after those run a program compiled for throughput, so a loop of
 many top-level calls pays the slower code for at most `LATENCY_CALLS` of
 them, then one full compile (the tiers of a JIT). `set_compile_mode` fixes
 either tier ("latency", "throughput") instead of this "auto" rule. Since
