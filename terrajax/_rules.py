@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["gauss_legendre", "panel_rules", "crowded_rear_rule"]
+__all__ = ["gauss_legendre", "panel_rules", "crowded_rear_rule", "steep_front_rule"]
 
 
 def gauss_legendre(nodes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -60,3 +60,22 @@ def crowded_rear_rule(nodes: int) -> tuple[np.ndarray, np.ndarray]:
     rear_u, rear_w = panel_rules(nodes, False)[:2]
     graded = (u * u, 2.0 * w * u)
     return tuple(np.stack([r[0]] + [g] * (len(r) - 1)) for r, g in zip((rear_u, rear_w), graded))
+
+
+def steep_front_rule(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """The front rule of a state whose front cuts are far apart (float64 NumPy).
+
+    Returns (nodes, weights) of shape (4, nodes): the inner front panels
+    graded towards theta_f (u = 1), S(u) = 1 - (1 - u)^2, front panel 3 as in
+    `panel_rules`. Where the geometric cuts are more than 5 times apart, each
+    inner panel is over 4 times wider than its distance to theta_f, where the
+    stress is singular (`terrajax._contact`).
+    """
+    u, w = gauss_legendre(nodes)
+    v = 1.0 - u
+    front_u, front_w = panel_rules(nodes, False)[2:]
+    graded = (1.0 - v * v, 2.0 * w * v)
+    return tuple(
+        np.concatenate([np.stack([g] * (len(f) - 1)), f[-1:]])
+        for f, g in zip((front_u, front_w), graded)
+    )

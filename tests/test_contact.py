@@ -123,7 +123,8 @@ def test_the_two_panel_layouts_give_the_same_integrals(at_sinkage_cases, nodes):
 # theta_r or just below theta_f, where the stress is singular (a crowded inner
 # panel, 15-2000 times wider than its distance to that end), at a near-double
 # root that ends a wide rear panel 0, or just below theta_m (a wide middle
-# panel).
+# panel); one near-locked, with a thin longitudinal and a thicker lateral shear
+# layer at theta_f, whose front cuts are 10x apart.
 _SOIL_2399 = dict(
     c=4123.227971063017, phi=0.5252569582637757, kc=8689.277805906477, kphi=291432.8942537559,
     n=0.6114209918086407, kx0=0.025307710300053486, kx1=0.013296615426483272,
@@ -158,6 +159,7 @@ HARD_STATES = {
     "near-double-root": (_SOIL_7055, -0.1515528, 0.2163769, 0.4868974, 0.1948466, 0.2806225),
     "root-below-theta-m": (_SOIL_2399, -0.4391542, -0.5070640, 0.4764574, 0.1676491, 0.2651497),
     "root-below-theta-f": ("wong-clayey-soil", -0.2024866, 0.98769, 0.1723274, 0.0537418, 0.035088),
+    "two-front-layers": (_SOIL_13745, -0.9989641, -0.0269463, 0.4197776, 0.0855116, 0.0243093),
 }  # fmt: skip
 
 
@@ -172,18 +174,6 @@ def test_hard_panels_keep_the_default_level(state):
     scale = max(abs(theirs[k]) for k in FORCES[:3])
     for k, e in scale_errors(ours, theirs, radius, scale).items():
         assert e <= DEFAULT_TOL, (k, e)
-
-
-@pytest.mark.xfail(strict=True, reason="known exceedance: two shear layers at theta_f")
-def test_two_front_shear_layers_keep_the_default_level():
-    """The one state of 200 000 (`scripts/envelope_scan.py`, seeds 1-10) still
-    beyond the default level, 1.6e-7 of the load in F_y (docs/model.md): a
-    near-locked wheel whose longitudinal shear layer at theta_f is far thinner
-    than its lateral one; the four front panels grade for the thinner. Strict:
-    a kernel that meets the contract here makes this fail, and the marker goes."""
-    test_hard_panels_keep_the_default_level(
-        (_SOIL_13745, -0.9989641, -0.0269463, 0.4197776, 0.0855116, 0.0243093)
-    )
 
 
 def test_forces_at_sinkage_float32(at_sinkage_cases):
