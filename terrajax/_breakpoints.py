@@ -107,11 +107,16 @@ def split_rear_panel(theta_r, cuts, theta_m, first_is_root):
         1.5 times (so that the region's thirds, where there is no root, are
         split there by a margin, not by rounding);
       * an inner panel [a, b] at the geometric mean of its distances to
-        theta_r, theta_r + sqrt((a - theta_r)(b - theta_r)); its width counts
-        times width / (4 (a - theta_r)) where that exceeds 1, since the stress
-        law's branch point at theta_r lies that close before it (a j_x root
-        just above theta_r; `terrajax._rules.crowded_rear_rule` grades what
-        stays crowded).
+        theta_r, theta_r + sqrt((a - theta_r)(b - theta_r)), or at a quarter
+        of b's distance, whichever is higher; its width counts times width /
+        (4 (a - theta_r)) where that exceeds 1, since the stress law's branch
+        point at theta_r lies that close before it (a j_x root just above
+        theta_r; `terrajax._rules.crowded_rear_rule` grades what stays
+        crowded). The quarter keeps the upper part at most 3x wider than its
+        distance to theta_r, so that it needs no graded rule: it often ends
+        at the other j_x root, whose shear layer a rule graded towards its
+        start would leave coarse (2e-6 of the load before, on slips that put
+        the first root within 1e-3 of the region above theta_r).
     Measured on 5 x 20 000 states of the contract's envelope against the
     reference grade (`scripts/envelope_scan.py`): 20 beyond 1e-7 of the load
     with three rear panels (worst 4.3e-6), none in the rear region with four
@@ -130,9 +135,15 @@ def split_rear_panel(theta_r, cuts, theta_m, first_is_root):
     split = jnp.where(
         (bad0 >= bad1) & (bad0 >= bad2),
         theta_r + 0.5 * w0,
-        theta_r + jnp.where(bad1 >= bad2, jnp.sqrt(d1 * d2), jnp.sqrt(d2 * d3)),
+        theta_r + jnp.where(bad1 >= bad2, _inner_split(d1, d2), _inner_split(d2, d3)),
     )
     return sorted_descending(*jnp.broadcast_arrays(c1, c2, split))[::-1]
+
+
+def _inner_split(da, db):
+    """Distance from theta_r of the cut splitting an inner panel whose ends lie
+    da < db above theta_r (`split_rear_panel`)."""
+    return jnp.maximum(jnp.sqrt(da * db), 0.25 * db)
 
 
 def sorted_descending(a, b, c):

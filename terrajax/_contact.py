@@ -25,7 +25,7 @@ non-integer power would not): S(u) = u^3 at theta_r (u^n becomes
 u^(3n+2)), S(u) = 1 - (1 - u)^2 at theta_f, where the shear layer also lies
 (u^n becomes u^(2n+1)). An inner rear panel much wider than its distance
 to theta_r (a j_x root just above it) is graded towards its start, S(u) =
-u^2 (`crowded_rear_rule`); a front j_x root just below theta_f, inside the
+u^2 beyond 8x, u^3 beyond 30x (`crowded_rear_rule`); a front j_x root just below theta_f, inside the
 shear layer's cut, takes that cut's place (the front panels then grade
 geometrically from the root), and where the front's geometric cuts are more
 than 5x apart its inner panels are graded towards theta_f, 1 - (1 - u)^2
@@ -60,7 +60,13 @@ from ._fastmath import fast_exp, sin_versine
 from ._materialize import materialized
 from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, stress_exponent
 from ._params import Soil, Wheel
-from ._rules import crowded_rear_rule, panel_rules, steep_front_rule
+from ._rules import (
+    CROWDED_RATIO,
+    VERY_CROWDED_RATIO,
+    crowded_rear_rule,
+    panel_rules,
+    steep_front_rule,
+)
 
 __all__ = [
     "contact_integrals",
@@ -270,10 +276,13 @@ def _contact_integrals(
         steep_u, steep_w = (jnp.asarray(x, dtype) for x in steep_front_rule(nodes))
         u_f, w_f = jnp.where(steep, steep_u, u_f), jnp.where(steep, steep_w, w_f)
         # The reversal rule (the smoothstep) already clusters nodes at both ends.
-        crowded_u, crowded_w = (
-            jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
-            for a, b in zip(crowded_rear_rule(nodes), reversal_rule[:2])
-        )
+        crowded = [
+            tuple(
+                jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
+                for a, b in zip(crowded_rear_rule(nodes, power), reversal_rule[:2])
+            )
+            for power in (2, 3)
+        ]
         # Panels as arc = theta_f - theta = start - width * S(u), and (rear
         # only) the stress law's offset theta_f - theta_e = (theta - theta_r)
         # (theta_f - theta_m) / (theta_m - theta_r) = eq_start + eq_width S(u).
@@ -295,8 +304,15 @@ def _contact_integrals(
     rho_c, c_t_c, chord_t_c = col(rho_s), col(c_t), col(chord_t)
     # Front zone (theta > theta_t) of a reversal: Wong & Reece's j_x, zero at
     # theta_t and theta_f, slope chord_t / c_t (cos theta_f where c_t = 0).
-    has_zone = c_t > 0
-    slope_t = col(jnp.where(has_zone, chord_t / jnp.where(has_zone, c_t, 1.0), cos_f))
+    # Below c_t = 1e-3 its Taylor series (error ~c_t^4 / 120): the quotient's
+    # derivative squares c_t, which underflows in float32 for the c_t ~ 1e-20 of
+    # a slip ~ -1e-9 (an infinite dF/ds before; review, session 21).
+    wide = c_t > 1e-3
+    c_small = jnp.where(wide, 0.0, c_t)
+    series = cos_f * (1.0 - c_small * c_small / 6.0) + sin_f * c_small * (
+        0.5 - c_small * c_small / 24.0
+    )
+    slope_t = col(jnp.where(wide, chord_t / jnp.where(wide, c_t, 1.0), series))
     scale_x, locked_c = col(w / k_x), col(locked)
     rb = r * b
     rb_c = col(rb)
@@ -366,14 +382,15 @@ def _contact_integrals(
         rear_in = (start_r, width_r, u_r, w_r, eq_start, eq_width)
         r_start, r_width, r_u, r_weight, r_eq0, r_eq1 = rows(rear_in, leading(rear_in))
         if not coarse:
-            # An inner rear panel wider than 4x its distance to theta_r (the
+            # An inner rear panel much wider than its distance to theta_r (the
             # equivalent offsets scale both alike) is graded towards its start
             # (`crowded_rear_rule`); a test per node on the row's own values is
             # the cheap form (a per-state flag had XLA rebuild the cuts in the
             # node loop, 14-30 % slower; session 19).
-            c_u, c_w = rows((crowded_u, crowded_w), leading((crowded_u, crowded_w)))
-            crowded = r_eq1 > 4.0 * r_eq0
-            r_u, r_weight = jnp.where(crowded, c_u, r_u), jnp.where(crowded, c_w, r_weight)
+            for ratio_limit, rule in zip((CROWDED_RATIO, VERY_CROWDED_RATIO), crowded):
+                c_u, c_w = rows(rule, leading(rule))
+                graded = r_eq1 > ratio_limit * r_eq0
+                r_u, r_weight = jnp.where(graded, c_u, r_u), jnp.where(graded, c_w, r_weight)
         front_in = (start_f, width_f, u_f, w_f)
         f_start, f_width, f_u, f_weight = rows(front_in, leading(front_in))
         arc_r = r_start - r_width * r_u

@@ -14,18 +14,26 @@ accuracy each of the model's two levels uses, not to the last digit. The
 reference grade (`reference_grade=True`, the default here; the kernel passes
 it for nodes >= `REFERENCE_NODES`): absolute errors of 1e-14 to 8e-13, stated
 below, against its 1e-10 of the load. The default level: sin and cos with 6
-terms each, the log with 4 and one reciprocal step (errors 1.7e-11, 2.2e-10
+terms each, the log with 4 and one reciprocal step (errors 1.9e-11, 2.4e-10
 and 5.4e-9, stated below): they move the forces by at most 2.1e-9 of the load
 against its 1e-7 (3000 random states of the contract's envelope, 24 nodes per
 panel, against the reference polynomials), and made one F_z 10 % and all four
 forces 6 % faster (one core, best of 100 calls of 4096 states, session 15). Minimax
 coefficients in place of Taylor's (session 14) take one term fewer for the
 sine, two for the cosine and two for the log: one F_z 6 % faster, all four
-forces 6 % (one core, best of 200 calls of 4096 states). Their errors are
-uniform: at |x| = pi/2 far smaller than Taylor's (6e-12), on the half
-angles of the envelope (|x| <= 1.16) larger (sin 5e-14 against 3.5e-14,
-cos 7.5e-13 against 2e-15); the reference grade's error against SciPy moved
-from 1.6e-13 to 3.1e-13 of the load.
+forces 6 % (one core, best of 200 calls of 4096 states). The default
+level's sine and cosine (since session 21, as the reference grade's) have the
+constant term 1 exactly, so their errors vanish like x^2 as x -> 0 instead of
+staying at 1.7e-11 and 2.2e-10 (default) there: at a shallow sinkage in a
+cohesive soil the shear stress (about the cohesion) far exceeds the normal
+stress that sets the load, and j_x, a small difference of the node's arc and
+chord near its root, took the cosine's relative error of sin d times ~1e3
+into the torque (1.2e-7 of the load at h/r = 0.003, against 8e-9 now; the
+reference grade 3.9e-10 against its 1e-10). Otherwise their errors are
+uniform: at |x| = pi/2 far smaller than Taylor's (6e-12), on the half angles
+of the envelope (|x| <= 1.16) larger (sin 5e-14 against 3.5e-14, cos 7.5e-13
+against 2e-15); the reference grade's error against SciPy moved from 1.6e-13
+to 3.1e-13 of the load.
 """
 
 from __future__ import annotations
@@ -63,19 +71,21 @@ def _horner(x2, coeffs):
 
 # Minimax polynomials in t = x^2 for sin(x)/x and cos(x) on |x| <= pi/2 (Lawson's
 # iteratively reweighted least squares at 40 digits, rounded to doubles:
-# `scripts/fastmath_coefficients.py`). float64: 7 terms each, absolute error
-# 5.0e-14 (sin x / x) and 7.5e-13 (cos x) on the whole range (the Taylor series,
+# `scripts/fastmath_coefficients.py`). float64: 7 terms each with the constant
+# term 1 (exact at x = 0, as the default level's below: the module docstring
+# says why; 3.9e-10 of the load at the reference grade before), absolute error
+# 5.5e-14 (sin x / x) and 8.2e-13 (cos x) on the whole range (the Taylor series,
 # 8 and 9 terms: 3.5e-14 and 2e-15 at |x| <= 1.16, 6e-12 at pi/2). float32: 5
 # and 6 terms, 4.3e-9 and 2.2e-10, below its epsilon.
 _SIN = {
     "reference": (
-        0.9999999999999499,
-        -0.1666666666646738,
-        0.008333333320390934,
-        -0.00019841266688689973,
-        2.755695334358506e-06,
-        -2.503028360350289e-08,
-        1.5411426859333744e-10,
+        1.0,
+        -0.1666666666652858,
+        0.008333333322437556,
+        -0.0001984126697798686,
+        2.7556973098813433e-06,
+        -2.503092897722981e-08,
+        1.5419519633766556e-10,
     ),
     "float32": (
         0.9999999957354482,
@@ -84,27 +94,29 @@ _SIN = {
         -0.00019809075573503976,
         2.6052249167051137e-06,
     ),
-    # float64 at the default level: 6 terms, absolute error 1.7e-11 (sin x / x).
+    # float64 at the default level: 6 terms with the constant term 1 (exact at
+    # x = 0; the module docstring says why), absolute error 1.9e-11 (sin x / x),
+    # within 3.5e-10 x^2 near 0.
     "default": (
-        0.9999999999830322,
-        -0.1666666661702713,
-        0.008333330980937515,
-        -0.0001984086193559439,
-        2.7525304609923896e-06,
-        -2.3889778969685263e-08,
+        1.0,
+        -0.16666666631806995,
+        0.00833333132664581,
+        -0.0001984089449939512,
+        2.7526638460206844e-06,
+        -2.3909582074045433e-08,
     ),
 }
 _COS = {
     "reference": (
-        0.9999999999992525,
-        -0.4999999999702466,
-        0.04166666647340146,
-        -0.001388888418018109,
-        2.4801040656424857e-05,
-        -2.752469651329583e-07,
-        1.9907856848667623e-09,
+        1.0,
+        -0.49999999997938244,
+        0.04166666650395581,
+        -0.0013888884612095335,
+        2.4801070151564508e-05,
+        -2.7525660101957715e-07,
+        1.991994021229337e-09,
     ),
-    # float32, and float64 at the default level: 6 terms, 2.2e-10.
+    # float32: 6 terms, 2.2e-10.
     "float32": (
         0.9999999997808176,
         -0.4999999935857934,
@@ -114,7 +126,16 @@ _COS = {
         -2.6051495208646175e-07,
     ),
 }
-_COS["default"] = _COS["float32"]
+# float64 at the default level: 6 terms with the constant term 1, as its sine;
+# 2.4e-10, within 4.5e-9 x^2 near 0.
+_COS["default"] = (
+    1.0,
+    -0.49999999549522484,
+    0.04166664072654033,
+    -0.0013888403487574113,
+    2.4761885149392417e-05,
+    -2.6077085324497685e-07,
+)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
@@ -127,9 +148,9 @@ def sin_cos_bounded(x, reference_grade: bool = True):
             polynomials, else the default level's.
 
     Returns:
-        (sin x, cos x): float64 within 5e-14 |x| (sin) and 7.5e-13 (cos)
-        absolute on the whole range (default level: 1.7e-11 |x| and
-        2.2e-10); float32 to a few ulp.
+        (sin x, cos x): float64 within 5.5e-14 |x| (sin) and 8.2e-13 (cos)
+        absolute on the whole range, exact at x = 0 (default level: 1.9e-11 |x| and
+        2.4e-10, both exact at x = 0); float32 to a few ulp.
     """
     grade = _grade(x, reference_grade)
     x2 = x * x

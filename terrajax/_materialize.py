@@ -34,8 +34,9 @@ def materialized(*arrays):
     """
     arrays = jax.lax.stop_gradient(arrays)
     # 0 for finite data, NaN otherwise: either way the loop runs once, and XLA
-    # cannot fold it to a constant (x * 0 is not 0 in IEEE arithmetic).
-    start = jnp.ravel(arrays[0])[0] * 0.0
+    # cannot fold it to a constant (x * 0 is not 0 in IEEE arithmetic). The sum
+    # of at most one element: an empty batch has none (0, and nothing to compute).
+    start = jnp.sum(jnp.ravel(arrays[0])[:1]) * 0.0
 
     def once(carry):
         _, values, _ = carry

@@ -11,7 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["gauss_legendre", "panel_rules", "crowded_rear_rule", "steep_front_rule"]
+__all__ = [
+    "gauss_legendre",
+    "panel_rules",
+    "crowded_rear_rule",
+    "steep_front_rule",
+    "CROWDED_RATIO",
+    "VERY_CROWDED_RATIO",
+]
 
 
 def gauss_legendre(nodes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -47,18 +54,32 @@ def panel_rules(nodes: int, reversal: bool) -> tuple[np.ndarray, ...]:
     return tuple(np.stack([rule[i] for rule in side]) for side in (rear, front) for i in (0, 1))
 
 
-def crowded_rear_rule(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+#: An inner rear panel wider than this many times its distance to theta_r is
+#: graded towards its start, S(u) = u^2 (`crowded_rear_rule`) ...
+CROWDED_RATIO = 8.0
+#: ... and beyond this many times, S(u) = u^3.
+VERY_CROWDED_RATIO = 30.0
+
+
+def crowded_rear_rule(nodes: int, power: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """The rear rule of a panel that starts next to theta_r (float64 NumPy).
 
     Returns (nodes, weights) of shape (4, nodes): rear panel 0 as in
-    `panel_rules`, the inner panels graded towards their start, S(u) = u^2.
-    An inner panel much wider than its distance d to theta_r has the stress
-    law's branch point at a relative distance d / width before its start;
-    u^2 moves it to sqrt(d / width) (`terrajax._breakpoints.split_rear_panel`).
+    `panel_rules`, the inner panels graded towards their start, S(u) =
+    u^power. An inner panel much wider than its distance d to theta_r has the
+    stress law's branch point at a relative distance d / width before its
+    start; u^p moves it to (d / width)^(1/p)
+    (`terrajax._breakpoints.split_rear_panel`). The kernel takes p = 2 beyond
+    `CROWDED_RATIO`, p = 3 beyond `VERY_CROWDED_RATIO`. Measured on slips
+    that put a j_x root within 1e-4 of the rear region above theta_r (2850
+    states per seed, the n = 0.5 clayey soil's the hardest): p = 2 from 4x
+    (session 20) left up to 9.6e-7 of the load, u^2 is worse than Gauss-Legendre
+    itself below ~8x (a panel that ends at a j_x root: 2e-6 against 1e-8), and
+    the ratios 6 or 12 in place of 8 left 3 and 6 states beyond 1e-7 of 8550.
     """
     u, w = gauss_legendre(nodes)
     rear_u, rear_w = panel_rules(nodes, False)[:2]
-    graded = (u * u, 2.0 * w * u)
+    graded = (u**power, power * w * u ** (power - 1))
     return tuple(np.stack([r[0]] + [g] * (len(r) - 1)) for r, g in zip((rear_u, rear_w), graded))
 
 

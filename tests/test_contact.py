@@ -176,6 +176,53 @@ def test_hard_panels_keep_the_default_level(state):
         assert e <= DEFAULT_TOL, (k, e)
 
 
+_SOIL_509 = dict(
+    c=4809.349791, phi=0.2108396, kc=4181.1943831, kphi=539423.8423792, n=1.2706602,
+    kx0=0.0078811, kx1=0.0092401, ky0=0.0255524, ky1=0.0334345, rho=1883.9935124,
+    a0=0.6666676, a1=0.1638532, lam=0.7937554,
+)  # fmt: skip
+_SOIL_621 = dict(
+    c=3093.2827289, phi=0.5303109, kc=2087.9794876, kphi=375961.130664, n=0.8898549,
+    kx0=0.0367994, kx1=0.0044066, ky0=0.0126031, ky1=0.0256299, rho=1285.5124746,
+    a0=0.5914551, a1=-0.0728456, lam=0.3328567,
+)  # fmt: skip
+#: Braking states whose first j_x root lies `offset` above the slip that puts it
+#: at theta_r (a review's slip scan, session 21): (soil, h/r, radius, slip angle, offset).
+ROOT_AT_THETA_R = {
+    # n = 0.5: the branch point's hardest case; the root 1e-13 to 1e-4 of the
+    # rear region above theta_r (9.7e-7 of the load before).
+    "clay-1e-13": ("wong-clayey-soil", 0.0271, 0.45, 0.0174533, 1e-13),
+    "clay-7.5e-9": ("wong-clayey-soil", 0.0271, 0.45, 0.0174533, 7.5e-9),
+    "clay-1.2e-6": ("wong-clayey-soil", 0.0271, 0.45, 0.0174533, 1.2e-6),
+    "clay-3e-5": ("wong-clayey-soil", 0.0271, 0.45, 0.0174533, 3e-5),
+    # The split's upper part ends at the other root (2.7e-6 before).
+    "upper-part-ends-at-a-root": (_SOIL_509, 0.5565622, 0.4528436, 0.0174533, 1e-4),
+    # F_y where the u^2 rule was worse than none (1.5e-7 before).
+    "side-force": (_SOIL_621, 0.2445551, 0.2377459, -1.0471976, 1e-5),
+    # Shallow in cohesive soil: the polynomial cosine's error at 0 (1.2e-7 before).
+    "shallow-cohesive": ("wong-snow-us", 0.0032241, 0.3013677, 0.0, 1e-4),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("state", ROOT_AT_THETA_R.values(), ids=ROOT_AT_THETA_R.keys())
+def test_a_root_next_to_theta_r_keeps_both_levels(state):
+    soil, ratio, radius, beta, offset = state
+    theirs_soil, our_soil = (
+        (ref_soil(soil), tj.soils.get(soil)) if isinstance(soil, str) else (soil, tj.Soil(**soil))
+    )
+    # j_x = 0 at theta_r where 1 + s = (sin theta_f - sin theta_r) / (theta_f - theta_r).
+    theta_f, theta_r = np.arccos(1 - ratio), -np.arccos(1 - float(our_soil.lam) * ratio)
+    slip = (np.sin(theta_f) - np.sin(theta_r)) / (theta_f - theta_r) - 1 + offset
+    width, sinkage = 0.15, ratio * radius
+    theirs = ref.forces_at_sinkage(theirs_soil, radius, width, sinkage, slip, beta)
+    scale = max(abs(theirs[k]) for k in FORCES[:3])
+    wheel = tj.Wheel(radius=radius, width=width)
+    for nodes, tol in ((tj.DEFAULT_NODES, DEFAULT_TOL), (tj.REFERENCE_NODES, REFERENCE_TOL)):
+        ours = tj.forces_at_sinkage(our_soil, wheel, sinkage, slip, beta, nodes=nodes)
+        for k, e in scale_errors(ours, theirs, radius, scale).items():
+            assert e <= tol, (nodes, k, e)
+
+
 def test_forces_at_sinkage_float32(at_sinkage_cases):
     soils, slip, beta, radius, width, sinkage, theirs = at_sinkage_cases
     ours = tj.forces_at_sinkage(
@@ -494,3 +541,34 @@ def test_materialized_values_are_their_inputs():
         a, b = jax.jit(materialized)(x, y)
         np.testing.assert_array_equal(a, x)
         np.testing.assert_array_equal(b, y)
+    # An empty batch has no seed element (review, session 21: an IndexError).
+    a, b = jax.jit(materialized)(jnp.zeros((0,)), jnp.zeros((0, 2)))
+    assert a.shape == (0,) and b.shape == (0, 2)
+
+
+def test_a_traced_empty_batch_has_empty_forces():
+    """The kernels under a caller's jit accept a batch of no states."""
+    kernel = jax.jit(
+        lambda h: tj.kernels.forces_at_sinkage(REGOLITH, PAPER_WHEEL, h, h - 0.5, 0.1).normal_force
+    )
+    assert kernel(jnp.zeros((0,))).shape == (0,)
+
+
+def test_float32_skid_reversal_derivative_is_finite_at_a_tiny_slip():
+    """With a skid reversal, c_t = skid_transition s^2 (theta_f - theta_m) ~ 1e-20 at
+    s = -1e-9: the zone's slope chord_t / c_t took an infinite derivative in float32
+    (c_t^2 underflows; review, session 21). Its series there gives the derivative,
+    close to float64's."""
+    soil = REGOLITH.replace(skid_transition=0.3)
+
+    def drawbar(s, dtype):
+        cast = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), t)  # noqa: E731
+        return tj.kernels.forces_at_sinkage(
+            cast(soil), cast(PAPER_WHEEL), dtype(0.01), s, dtype(0.2)
+        ).drawbar_pull
+
+    for s in (-1e-9, -1e-5, -2e-3):
+        d32 = jax.grad(drawbar)(np.float32(s), np.float32)
+        d64 = jax.grad(drawbar)(np.float64(s), np.float64)
+        assert np.isfinite(d32) and np.isfinite(d64), (s, d32, d64)
+        np.testing.assert_allclose(d32, d64, rtol=1e-3, err_msg=str(s))

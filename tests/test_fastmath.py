@@ -21,14 +21,30 @@ EPS32 = np.finfo(np.float32).eps
 
 
 #: float64 (stated in terrajax/_fastmath.py): the minimax polynomials' errors,
-#: 5.0e-14 |x| for sin and 7.5e-13 for cos on the whole range, plus rounding.
-SIN_COS_BOUNDS_64 = ((np.pi / 2, 7.6e-13),)
-#: The sine relative: sin x = x p(x^2), so 5.0e-14 |x| / |sin x| <= 5.0e-14 pi/2.
-SIN_RTOL_64 = 5.0e-14 * np.pi / 2 + 4 * EPS64
-#: float64 at the default level (reference_grade=False): 1.7e-11 |x| for sin,
-#: 2.2e-10 for cos; the log 5.4e-9 (one reciprocal step).
-SIN_COS_BOUND_DEFAULT = 2.2e-10 + 8 * EPS64
-SIN_RTOL_DEFAULT = 1.7e-11 * np.pi / 2 + 4 * EPS64
+#: 5.5e-14 |x| for sin and 8.2e-13 for cos on the whole range, plus rounding.
+SIN_COS_BOUNDS_64 = ((np.pi / 2, 8.2e-13),)
+#: The sine relative: sin x = x p(x^2), so 5.5e-14 |x| / |sin x| <= 5.5e-14 pi/2.
+SIN_RTOL_64 = 5.5e-14 * np.pi / 2 + 4 * EPS64
+#: float64 at the default level (reference_grade=False): 1.9e-11 |x| for sin,
+#: 2.44e-10 for cos; the log 5.4e-9 (one reciprocal step).
+SIN_COS_BOUND_DEFAULT = 2.44e-10 + 8 * EPS64
+SIN_RTOL_DEFAULT = 1.9e-11 * np.pi / 2 + 4 * EPS64
+#: Both levels' constant terms are 1: near 0 the errors are below these times x^2
+#: (sin x / x, cos x; stated in terrajax/_fastmath.py), plus rounding.
+NEAR_ZERO_64 = {True: (1.4e-12, 2.1e-11), False: (3.5e-10, 4.5e-9)}
+
+
+@pytest.mark.parametrize("reference_grade", [True, False])
+def test_sin_cos_errors_vanish_at_zero(reference_grade):
+    """sin d of a node's small offset keeps its relative accuracy: j_x near its
+    root at a shallow sinkage is a small difference of arc and chord."""
+    x = np.geomspace(1e-8, 0.1, 400)
+    s, c = jax.jit(lambda t: sin_cos_bounded(t, reference_grade))(jnp.asarray(x))
+    k_sin, k_cos = NEAR_ZERO_64[reference_grade]
+    assert (np.abs(np.asarray(s) / np.sin(x) - 1) <= k_sin * x * x + 4 * EPS64).all()
+    assert (np.abs(np.asarray(c) - np.cos(x)) <= k_cos * x * x + 2 * EPS64).all()
+
+
 LOG_BOUND_DEFAULT = 5.5e-9
 
 
@@ -74,7 +90,7 @@ def test_sin_versine_keeps_relative_accuracy_near_zero():
     # however small the versine; sin d = 2 sin(d/2) cos(d/2) the absolute
     # errors of both factors.
     np.testing.assert_allclose(vers, exact, rtol=2 * SIN_RTOL_64 + 4 * EPS64, atol=1e-300)
-    np.testing.assert_allclose(sin_d, np.sin(d), rtol=0, atol=2 * (7.6e-13 + 8e-14))
+    np.testing.assert_allclose(sin_d, np.sin(d), rtol=0, atol=2 * (8.2e-13 + 8e-14))
 
 
 @pytest.mark.parametrize("dtype, eps", [(jnp.float64, EPS64), (jnp.float32, EPS32)])
