@@ -28,7 +28,7 @@ to theta_r (a j_x root just above it) is graded towards its start, S(u) =
 u^2 beyond 8x, u^3 beyond 30x (`crowded_rear_rule`); a front j_x root just below theta_f, inside the
 shear layer's cut, takes that cut's place (the front panels then grade
 geometrically from the root), and where the front's geometric cuts are more
-than 5x apart its inner panels are graded towards theta_f, 1 - (1 - u)^2
+than 7x apart its inner panels are graded towards theta_f, 1 - (1 - u)^2
 (`steep_front_rule`). States with a skid reversal
 (`Soil.skid_transition`) have shear layers on both sides of the cut theta_t
 and so keep nodes
@@ -62,6 +62,7 @@ from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, s
 from ._params import Soil, Wheel
 from ._rules import (
     CROWDED_RATIO,
+    STEEP_FRONT_RATIO,
     VERY_CROWDED_RATIO,
     crowded_rear_rule,
     panel_rules,
@@ -267,12 +268,15 @@ def _contact_integrals(
             jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
             for a, b in zip(paper_rule, reversal_rule)
         )
-        # Where the front's geometric ratio exceeds 5, each inner front panel is
-        # over 4x wider than its distance to theta_f (a thin shear layer, often
+        # Where the front's geometric ratio exceeds 7, each inner front panel is
+        # over 6x wider than its distance to theta_f (a thin shear layer, often
         # beside a thicker lateral one): those states take `steep_front_rule`,
         # chosen per state like the reversal rule (a test per node on the front
         # rows made `tj.wheel_forces` 1.7x slower under `tj.jit`; docs/model.md).
-        steep = col((ratio > 5.0) & ~reversal)
+        # From 5 (session 20) it graded panels only ~4x wider, where plain
+        # Gauss-Legendre is better: 2.8e-7 of the load with a j_x root just
+        # below theta_f (review, session 21); the two-layer state needs < 10.
+        steep = col((ratio > STEEP_FRONT_RATIO) & ~reversal)
         steep_u, steep_w = (jnp.asarray(x, dtype) for x in steep_front_rule(nodes))
         u_f, w_f = jnp.where(steep, steep_u, u_f), jnp.where(steep, steep_w, w_f)
         # The reversal rule (the smoothstep) already clusters nodes at both ends.

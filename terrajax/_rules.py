@@ -18,6 +18,7 @@ __all__ = [
     "steep_front_rule",
     "CROWDED_RATIO",
     "VERY_CROWDED_RATIO",
+    "STEEP_FRONT_RATIO",
 ]
 
 
@@ -83,13 +84,18 @@ def crowded_rear_rule(nodes: int, power: int = 2) -> tuple[np.ndarray, np.ndarra
     return tuple(np.stack([r[0]] + [g] * (len(r) - 1)) for r, g in zip((rear_u, rear_w), graded))
 
 
+#: A state whose front geometric cuts are more than this many times apart takes
+#: `steep_front_rule` (`terrajax._contact` says why 7).
+STEEP_FRONT_RATIO = 7.0
+
+
 def steep_front_rule(nodes: int) -> tuple[np.ndarray, np.ndarray]:
     """The front rule of a state whose front cuts are far apart (float64 NumPy).
 
     Returns (nodes, weights) of shape (4, nodes): the inner front panels
     graded towards theta_f (u = 1), S(u) = 1 - (1 - u)^2, front panel 3 as in
-    `panel_rules`. Where the geometric cuts are more than 5 times apart, each
-    inner panel is over 4 times wider than its distance to theta_f, where the
+    `panel_rules`. Where the geometric cuts are more than 7 times apart, each
+    inner panel is over 6 times wider than its distance to theta_f, where the
     stress is singular (`terrajax._contact`).
     """
     u, w = gauss_legendre(nodes)

@@ -204,6 +204,30 @@ ROOT_AT_THETA_R = {
 }  # fmt: skip
 
 
+_SOIL_1523 = dict(
+    c=2962.1874208, phi=0.7267329, kc=14019.5474708, kphi=241430.6593223, n=0.8242348,
+    kx0=0.010546, kx1=0.0121272, ky0=0.0322079, ky1=0.0365498, rho=1155.0769916,
+    a0=0.3713328, a1=0.0922425, lam=0.8028931,
+)  # fmt: skip
+
+
+@pytest.mark.parametrize("offset", [1e-13, 1e-5])
+def test_a_root_just_below_theta_f_keeps_the_default_level(offset):
+    """A braking slip s = cos(theta_f) - 1 + offset puts a j_x root just below
+    theta_f (a review's slip scan, session 21). Its front cuts are ~5x apart,
+    where the steep front rule took panels only ~4x wider than their distance to
+    theta_f: 2.8e-7 of the load before, plain Gauss-Legendre 1e-9 there."""
+    ratio, radius, width = 0.44090873, 0.3907898, 0.15
+    slip = (1 - ratio) - 1 + offset
+    theirs = ref.forces_at_sinkage(_SOIL_1523, radius, width, ratio * radius, slip, 0.0)
+    ours = tj.forces_at_sinkage(
+        tj.Soil(**_SOIL_1523), tj.Wheel(radius=radius, width=width), ratio * radius, slip, 0.0
+    )
+    scale = max(abs(theirs[k]) for k in FORCES[:3])
+    for k, e in scale_errors(ours, theirs, radius, scale).items():
+        assert e <= DEFAULT_TOL, (k, e)
+
+
 @pytest.mark.parametrize("state", ROOT_AT_THETA_R.values(), ids=ROOT_AT_THETA_R.keys())
 def test_a_root_next_to_theta_r_keeps_both_levels(state):
     soil, ratio, radius, beta, offset = state
