@@ -16,6 +16,12 @@ exceedances") quotes its output:
     PYTHONPATH=.:tests python scripts/envelope_scan.py --states 20000 --seeds 1,2
 
 About 10 s for the two seeds of 20 000 states on a 2-core CPU.
+
+`--roots` draws the slips instead at offsets of 0 to 1e-3 from those that put
+a j_x root at theta_r (half the states) or at theta_f (the other half):
+windows a few 1e-6 wide in slip, which random slips practically never hit but
+a slip sweep or a solve can (a review's scan in session 21 found 1e-6 of the
+load there; docs/model.md, "A root next to theta_r").
 """
 
 from __future__ import annotations
@@ -30,10 +36,28 @@ import terrajax as tj
 from contact_cases import FORCES, random_states, stack
 
 
-def scan(seed: int, count: int, worst: int) -> None:
+#: `--roots`: slip offsets from a root at theta_r or theta_f.
+ROOT_OFFSETS = (0.0, 1e-16, 1e-13, 1e-10, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
+
+
+def root_slips(rng, soils, ratio):
+    """Braking slips near those that put a j_x root at theta_r (first half) or
+    theta_f (second half) at the sinkage ratio h/r, offset by +-`ROOT_OFFSETS`."""
+    lam = np.array([d["lam"] for d in soils])
+    theta_f, theta_r = np.arccos(1 - ratio), -np.arccos(1 - lam * ratio)
+    # j_x(theta) ~ (1 + s)(theta_f - theta) - (sin theta_f - sin theta) when braking.
+    at_rear = (np.sin(theta_f) - np.sin(theta_r)) / (theta_f - theta_r)
+    q = np.where(np.arange(len(soils)) < len(soils) // 2, at_rear, np.cos(theta_f))
+    offset = rng.choice(ROOT_OFFSETS, len(soils)) * rng.choice([-1.0, 1.0], len(soils))
+    return np.clip(q - 1 + offset, -1.0, -1e-300)
+
+
+def scan(seed: int, count: int, worst: int, roots: bool = False) -> None:
     rng = np.random.default_rng(seed)
     soils, slip, beta, radius, width = random_states(rng, count)
     sinkage = radius * np.exp(rng.uniform(np.log(0.003), np.log(0.6), count))
+    if roots:
+        slip = root_slips(rng, soils, sinkage / radius)
     soil, wheel = stack(soils), tj.Wheel(radius=radius, width=width)
     fine = tj.forces_at_sinkage(soil, wheel, sinkage, slip, beta, nodes=tj.REFERENCE_NODES)
     ours = tj.forces_at_sinkage(soil, wheel, sinkage, slip, beta)
@@ -78,10 +102,13 @@ def main() -> None:
     parser.add_argument("--states", type=int, default=20000, help="states per seed")
     parser.add_argument("--seeds", default="1,2", help="comma-separated generator seeds")
     parser.add_argument("--worst", type=int, default=4, help="worst states listed per seed")
+    parser.add_argument(
+        "--roots", action="store_true", help="slips next to a j_x root at theta_r or theta_f"
+    )
     args = parser.parse_args()
     jax.config.update("jax_enable_x64", True)
     for seed in (int(s) for s in args.seeds.split(",")):
-        scan(seed, args.states, args.worst)
+        scan(seed, args.states, args.worst, args.roots)
 
 
 if __name__ == "__main__":
