@@ -11,7 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._fastmath import acos_one_minus, sin_cos_bounded
+from ._fastmath import acos_one_minus, fast_exp, fast_log, sin_cos_bounded
+from ._rules import CROWDED_RATIO, VERY_CROWDED_RATIO
 
 __all__ = ["jx_crossings", "split_rear_panel", "sorted_descending"]
 
@@ -108,11 +109,16 @@ def split_rear_panel(theta_r, cuts, theta_m, first_is_root):
         split there by a margin, not by rounding);
       * an inner panel [a, b] at the geometric mean of its distances to
         theta_r, theta_r + sqrt((a - theta_r)(b - theta_r)), or at a quarter
-        of b's distance, whichever is higher; its width counts times width /
-        (4 (a - theta_r)) where that exceeds 1, since the stress law's branch
+        of b's distance, whichever is higher; its width counts times R / 4
+        where that exceeds 1, R = width / (a - theta_r) under the rule the
+        panel gets (`_crowding`: `terrajax._rules.crowded_rear_rule` grades
+        crowded panels, R^(1/2) or R^(1/3)), since the stress law's branch
         point at theta_r lies that close before it (a j_x root just above
-        theta_r; `terrajax._rules.crowded_rear_rule` grades what stays
-        crowded). The quarter keeps the upper part at most 3x wider than its
+        theta_r). Counted plainly (width / (4 (a - theta_r)), session 20), two
+        roots next to theta_r sent the split into the narrow panel between
+        them, which u^3 integrates well, and left the wide last panel from
+        the upper root to theta_m crowded (up to 8e-6 of the load). The
+        quarter keeps the upper part at most 3x wider than its
         distance to theta_r, so that it needs no graded rule: it often ends
         at the other j_x root, whose shear layer a rule graded towards its
         start would leave coarse (2e-6 of the load before, on slips that put
@@ -130,14 +136,28 @@ def split_rear_panel(theta_r, cuts, theta_m, first_is_root):
     w0, w1, w2 = d1, c2 - c1, theta_m - c2
     tiny = jnp.finfo(jnp.result_type(d1)).tiny
     bad0 = jnp.where(first_is_root, 2.0, 1.5) * w0
-    bad1 = w1 * jnp.maximum(1.0, w1 / jnp.maximum(4.0 * d1, tiny))
-    bad2 = w2 * jnp.maximum(1.0, w2 / jnp.maximum(4.0 * d2, tiny))
+    bad1 = w1 * _crowding(w1 / jnp.maximum(d1, tiny))
+    bad2 = w2 * _crowding(w2 / jnp.maximum(d2, tiny))
     split = jnp.where(
         (bad0 >= bad1) & (bad0 >= bad2),
         theta_r + 0.5 * w0,
         theta_r + jnp.where(bad1 >= bad2, _inner_split(d1, d2), _inner_split(d2, d3)),
     )
     return sorted_descending(*jnp.broadcast_arrays(c1, c2, split))[::-1]
+
+
+def _crowding(ratio):
+    """How much harder than plain an inner panel `ratio` times wider than its
+    distance to theta_r is, under the rule it gets (`crowded_rear_rule`): u^p
+    moves the branch point at theta_r from 1/ratio to (1/ratio)^(1/p) of the
+    width, so the effective ratio is ratio^(1/p); at least 1."""
+    # One polynomial log and exp per panel (XLA's log, and exp for each branch,
+    # made `wheel_forces` ~4 % slower); the split needs no accuracy.
+    exponent = jnp.where(
+        ratio > VERY_CROWDED_RATIO, 1.0 / 3.0, jnp.where(ratio > CROWDED_RATIO, 0.5, 1.0)
+    )
+    effective = fast_exp(exponent * fast_log(jnp.maximum(ratio, 1.0), False), False)
+    return jnp.maximum(1.0, 0.25 * effective)
 
 
 def _inner_split(da, db):

@@ -186,6 +186,11 @@ _SOIL_621 = dict(
     kx0=0.0367994, kx1=0.0044066, ky0=0.0126031, ky1=0.0256299, rho=1285.5124746,
     a0=0.5914551, a1=-0.0728456, lam=0.3328567,
 )  # fmt: skip
+_SOIL_3617 = dict(
+    c=733.8488652, phi=0.6529424, kc=12003.6680427, kphi=274850.1389934, n=0.864073,
+    kx0=0.0282212, kx1=0.0025447, ky0=0.0052782, ky1=0.0055117, rho=1367.8024693,
+    a0=0.8556395, a1=-0.0251662, lam=0.2539459,
+)  # fmt: skip
 #: Braking states whose first j_x root lies `offset` above the slip that puts it
 #: at theta_r (a review's slip scan, session 21): (soil, h/r, radius, slip angle, offset).
 ROOT_AT_THETA_R = {
@@ -199,6 +204,9 @@ ROOT_AT_THETA_R = {
     "upper-part-ends-at-a-root": (_SOIL_509, 0.5565622, 0.4528436, 0.0174533, 1e-4),
     # F_y where the u^2 rule was worse than none (1.5e-7 before).
     "side-force": (_SOIL_621, 0.2445551, 0.2377459, -1.0471976, 1e-5),
+    # Two roots next to theta_r (`envelope_scan.py --roots`, seed 8, #3617): the
+    # split went between them, not into the wide panel above (8.2e-6 before).
+    "two-roots-at-theta-r": (_SOIL_3617, 0.0049042, 0.428708, 0.6546833, 1e-10),
     # Shallow in cohesive soil: the polynomial cosine's error at 0 (1.2e-7 before).
     "shallow-cohesive": ("wong-snow-us", 0.0032241, 0.3013677, 0.0, 1e-4),
 }  # fmt: skip
