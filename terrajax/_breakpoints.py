@@ -12,9 +12,9 @@ import jax
 import jax.numpy as jnp
 
 from ._fastmath import acos_one_minus, fast_exp, fast_log, sin_cos_bounded
-from ._rules import CROWDED_RATIO, VERY_CROWDED_RATIO
+from ._rules import CROWDED_RATIO, SHARP_N, VERY_CROWDED_RATIO, VERY_CROWDED_RATIO_BLUNT
 
-__all__ = ["jx_crossings", "split_rear_panel", "sorted_descending"]
+__all__ = ["jx_crossings", "split_rear_panel", "sorted_descending", "very_crowded_ratio"]
 
 
 def jx_crossings(theta_f, theta_r, theta_m, sin_f, q, driving, steps: int = 4):
@@ -39,7 +39,8 @@ def jx_crossings(theta_f, theta_r, theta_m, sin_f, q, driving, steps: int = 4):
 
     Returns (rear_cuts, front_root, has_front_root, has_rear_root,
     first_is_root): `rear_cuts`, ascending in [theta_r, theta_m], are the
-    rear-region roots, or the region's thirds where there are none;
+    rear-region roots, or the region's thirds where there are none (with one
+    root, the third farther from it);
     `front_root` is the root in [theta_m, theta_f] where `has_front_root`;
     `first_is_root` says whether the lower rear cut is a root.
     """
@@ -88,8 +89,16 @@ def jx_crossings(theta_f, theta_r, theta_m, sin_f, q, driving, steps: int = 4):
     # theta_m > 0 > -theta* >= root_b: root_b is always a rear-region root.
     rear_a = has_a & (root_a < theta_m)
     span = theta_m - theta_r
-    cut_b = jnp.where(has_b, root_b, theta_r + span / 3.0)
-    cut_a = jnp.where(rear_a, root_a, theta_r + span * (2.0 / 3.0))
+    # Without two roots the region's thirds fill in; one root takes the third
+    # farther from it as the other cut, not a fixed one, which left a panel
+    # ending just below the root: up to 9.5e-7 of the load (session 22).
+    third, two_thirds = theta_r + span / 3.0, theta_r + span * (2.0 / 3.0)
+
+    def farther_third(root):
+        return jnp.where(jnp.abs(root - third) > jnp.abs(root - two_thirds), third, two_thirds)
+
+    cut_b = jnp.where(has_b, root_b, jnp.where(rear_a, farther_third(root_a), third))
+    cut_a = jnp.where(rear_a, root_a, jnp.where(has_b, farther_third(root_b), two_thirds))
     rear_cuts = (jnp.minimum(cut_a, cut_b), jnp.maximum(cut_a, cut_b))
     first_is_root = jnp.where(cut_a < cut_b, rear_a, has_b)
     return jax.lax.stop_gradient(
@@ -97,7 +106,7 @@ def jx_crossings(theta_f, theta_r, theta_m, sin_f, q, driving, steps: int = 4):
     )
 
 
-def split_rear_panel(theta_r, cuts, theta_m, first_is_root):
+def split_rear_panel(theta_r, cuts, theta_m, first_is_root, very_crowded):
     """The rear region's three inner edges: `cuts` and a cut in its worst panel.
 
     The panels [theta_r, c1], [c1, c2], [c2, theta_m] (`cuts` = (c1, c2) from
@@ -128,6 +137,9 @@ def split_rear_panel(theta_r, cuts, theta_m, first_is_root):
     with three rear panels (worst 4.3e-6), none in the rear region with four
     and the crowded rule (docs/model.md).
 
+    `very_crowded`: per state, the ratio R beyond which the panel gets u^3
+    (`very_crowded_ratio`).
+
     Returns the three inner edges, ascending (no gradient).
     """
     theta_r, theta_m, first_is_root = jax.lax.stop_gradient((theta_r, theta_m, first_is_root))
@@ -136,8 +148,9 @@ def split_rear_panel(theta_r, cuts, theta_m, first_is_root):
     w0, w1, w2 = d1, c2 - c1, theta_m - c2
     tiny = jnp.finfo(jnp.result_type(d1)).tiny
     bad0 = jnp.where(first_is_root, 2.0, 1.5) * w0
-    bad1 = w1 * _crowding(w1 / jnp.maximum(d1, tiny))
-    bad2 = w2 * _crowding(w2 / jnp.maximum(d2, tiny))
+    very_crowded = jax.lax.stop_gradient(very_crowded)
+    bad1 = w1 * _crowding(w1 / jnp.maximum(d1, tiny), very_crowded)
+    bad2 = w2 * _crowding(w2 / jnp.maximum(d2, tiny), very_crowded)
     split = jnp.where(
         (bad0 >= bad1) & (bad0 >= bad2),
         theta_r + 0.5 * w0,
@@ -146,15 +159,16 @@ def split_rear_panel(theta_r, cuts, theta_m, first_is_root):
     return sorted_descending(*jnp.broadcast_arrays(c1, c2, split))[::-1]
 
 
-def _crowding(ratio):
+def _crowding(ratio, very_crowded):
     """How much harder than plain an inner panel `ratio` times wider than its
     distance to theta_r is, under the rule it gets (`crowded_rear_rule`): u^p
     moves the branch point at theta_r from 1/ratio to (1/ratio)^(1/p) of the
-    width, so the effective ratio is ratio^(1/p); at least 1."""
+    width, so the effective ratio is ratio^(1/p); at least 1. `very_crowded`:
+    where p = 3 starts (`very_crowded_ratio`)."""
     # One polynomial log and exp per panel (XLA's log, and exp for each branch,
     # made `wheel_forces` ~4 % slower); the split needs no accuracy.
     exponent = jnp.where(
-        ratio > VERY_CROWDED_RATIO, 1.0 / 3.0, jnp.where(ratio > CROWDED_RATIO, 0.5, 1.0)
+        ratio > very_crowded, 1.0 / 3.0, jnp.where(ratio > CROWDED_RATIO, 0.5, 1.0)
     )
     effective = fast_exp(exponent * fast_log(jnp.maximum(ratio, 1.0), False), False)
     return jnp.maximum(1.0, 0.25 * effective)
@@ -171,3 +185,18 @@ def sorted_descending(a, b, c):
     hi, lo = jnp.maximum(a, b), jnp.minimum(a, b)
     top, mid = jnp.maximum(hi, c), jnp.minimum(hi, c)
     return top, jnp.maximum(lo, mid), jnp.minimum(lo, mid)
+
+
+def very_crowded_ratio(n):
+    """The width ratio beyond which an inner rear panel is graded u^3, not u^2
+    (`terrajax._rules.crowded_rear_rule`), for the stress law's exponent n (-).
+
+    u^3 moves the branch point at theta_r farther off than u^2 but leaves the
+    panel's far end 1.5x coarser; a milder branch point (larger n) pays for
+    that only at larger ratios. Measured on the `envelope_scan.py --roots`
+    states and the review's slips at theta_r (docs/model.md, "A root next to
+    theta_r"): the ratio 30 for every n (session 21) left up to 1.2e-5 of the
+    load at n = 1.48 and a ratio of 110, where u^2 gives 2e-7.
+    """
+    n = jax.lax.stop_gradient(n)
+    return jnp.where(n < SHARP_N, VERY_CROWDED_RATIO, VERY_CROWDED_RATIO_BLUNT)

@@ -55,7 +55,12 @@ import jax
 import jax.numpy as jnp
 
 from ._angles import contact_angles, slip_kinematics
-from ._breakpoints import jx_crossings, sorted_descending, split_rear_panel
+from ._breakpoints import (
+    jx_crossings,
+    sorted_descending,
+    split_rear_panel,
+    very_crowded_ratio,
+)
 from ._fastmath import fast_exp, sin_versine
 from ._materialize import materialized
 from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, stress_exponent
@@ -63,7 +68,6 @@ from ._params import Soil, Wheel
 from ._rules import (
     CROWDED_RATIO,
     STEEP_FRONT_RATIO,
-    VERY_CROWDED_RATIO,
     crowded_rear_rule,
     panel_rules,
     steep_front_rule,
@@ -177,6 +181,7 @@ def _contact_integrals(
     chord_t = sin_f * vers_t + cos_f * sin_t  # sin(theta_f) - sin(theta_t)
     cos_t0 = cos_f + sin_f * sin_t - cos_f * vers_t  # cos(theta_t)
     dtype = jnp.result_type(theta_f)
+    n_law = stress_exponent(soil, slip)  # slip- and skid-sinkage
 
     def col(x):  # a per-state value against the (panel, node) axes
         return jnp.asarray(x)[..., None, None]
@@ -253,7 +258,10 @@ def _contact_integrals(
         )
         # A fourth rear panel splits the worst of the three; the cut logic is
         # materialised once per state (`terrajax._materialize`).
-        rear_cuts = materialized(*split_rear_panel(theta_r, rear_cuts, theta_m, first_is_root))
+        very_limit = very_crowded_ratio(n_law)
+        rear_cuts = materialized(
+            *split_rear_panel(theta_r, rear_cuts, theta_m, first_is_root, very_limit)
+        )
         # Offsets from theta_f, decreasing: the front panels' inner edges. The
         # integrand is continuous at every cut but theta_t of a locked wheel, where
         # the shear factor jumps from -1 to +1: that cut keeps its gradient, so the
@@ -300,7 +308,7 @@ def _contact_integrals(
 
     sf, cf, rn = col(sin_f), col(cos_f), col(r)
     log_modulus = col(jnp.log(soil.kc / b + soil.kphi))
-    n_exp = col(stress_exponent(soil, slip))  # slip- and skid-sinkage
+    n_exp = col(n_law)
     floor = jnp.finfo(dtype).tiny
     # The shear strength acts on the shearing surface r_s b: rho_s folds into it.
     tan_phi, cohesion = col(rho_s * jnp.tan(soil.phi)), col(rho_s * soil.c)
@@ -391,7 +399,7 @@ def _contact_integrals(
             # (`crowded_rear_rule`); a test per node on the row's own values is
             # the cheap form (a per-state flag had XLA rebuild the cuts in the
             # node loop, 14-30 % slower; session 19).
-            for ratio_limit, rule in zip((CROWDED_RATIO, VERY_CROWDED_RATIO), crowded):
+            for ratio_limit, rule in zip((CROWDED_RATIO, col(very_limit)), crowded):
                 c_u, c_w = rows(rule, leading(rule))
                 graded = r_eq1 > ratio_limit * r_eq0
                 r_u, r_weight = jnp.where(graded, c_u, r_u), jnp.where(graded, c_w, r_weight)

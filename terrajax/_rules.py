@@ -18,6 +18,8 @@ __all__ = [
     "steep_front_rule",
     "CROWDED_RATIO",
     "VERY_CROWDED_RATIO",
+    "VERY_CROWDED_RATIO_BLUNT",
+    "SHARP_N",
     "STEEP_FRONT_RATIO",
 ]
 
@@ -58,8 +60,14 @@ def panel_rules(nodes: int, reversal: bool) -> tuple[np.ndarray, ...]:
 #: An inner rear panel wider than this many times its distance to theta_r is
 #: graded towards its start, S(u) = u^2 (`crowded_rear_rule`) ...
 CROWDED_RATIO = 8.0
-#: ... and beyond this many times, S(u) = u^3.
-VERY_CROWDED_RATIO = 30.0
+#: ... and beyond this many times, S(u) = u^3, where the stress law's exponent
+#: is below `SHARP_N` ...
+VERY_CROWDED_RATIO = 75.0
+#: ... or beyond this many times where it is not
+#: (`terrajax._breakpoints.very_crowded_ratio`).
+VERY_CROWDED_RATIO_BLUNT = 300.0
+#: The exponent n below which the branch point at theta_r counts as sharp.
+SHARP_N = 0.6
 
 
 def crowded_rear_rule(nodes: int, power: int = 2) -> tuple[np.ndarray, np.ndarray]:
@@ -71,7 +79,8 @@ def crowded_rear_rule(nodes: int, power: int = 2) -> tuple[np.ndarray, np.ndarra
     stress law's branch point at a relative distance d / width before its
     start; u^p moves it to (d / width)^(1/p)
     (`terrajax._breakpoints.split_rear_panel`). The kernel takes p = 2 beyond
-    `CROWDED_RATIO`, p = 3 beyond `VERY_CROWDED_RATIO`. Measured on slips
+    `CROWDED_RATIO`, p = 3 beyond `VERY_CROWDED_RATIO` (`VERY_CROWDED_RATIO_BLUNT`
+    where n >= `SHARP_N`; since session 22, 30 for every n before). Measured on slips
     that put a j_x root within 1e-4 of the rear region above theta_r (2850
     states per seed, the n = 0.5 clayey soil's the hardest): p = 2 from 4x
     (session 20) left up to 9.6e-7 of the load, u^2 is worse than Gauss-Legendre

@@ -191,6 +191,21 @@ _SOIL_3617 = dict(
     kx0=0.0282212, kx1=0.0025447, ky0=0.0052782, ky1=0.0055117, rho=1367.8024693,
     a0=0.8556395, a1=-0.0251662, lam=0.2539459,
 )  # fmt: skip
+_SOIL_31_7790 = dict(
+    c=4674.2849185, phi=0.4661538, kc=6275.4543052, kphi=1747751.3631154, n=1.481715,
+    kx0=0.0065706, kx1=0.0082005, ky0=0.0173064, ky1=0.032154, rho=1368.3278857,
+    a0=0.6412764, a1=0.0440332, lam=0.6853242,
+)  # fmt: skip
+_SOIL_34_1280 = dict(
+    c=2735.0151282, phi=0.3236025, kc=7744.9424373, kphi=1660032.6767363, n=0.820248,
+    kx0=0.0070852, kx1=0.007797, ky0=0.0422842, ky1=0.0491846, rho=1749.739137,
+    a0=0.565423, a1=-0.0258738, lam=0.6901589,
+)  # fmt: skip
+_SOIL_11_5681 = dict(
+    c=3641.7337006, phi=0.3423345, kc=12427.5806745, kphi=514700.9315729, n=0.7533203,
+    kx0=0.0056185, kx1=0.0449439, ky0=0.0163549, ky1=0.0041816, rho=1599.875443,
+    a0=0.8343881, a1=-0.0075417, lam=0.6469767,
+)  # fmt: skip
 #: Braking states whose first j_x root lies `offset` above the slip that puts it
 #: at theta_r (a review's slip scan, session 21): (soil, h/r, radius, slip angle, offset).
 ROOT_AT_THETA_R = {
@@ -207,6 +222,14 @@ ROOT_AT_THETA_R = {
     # Two roots next to theta_r (`envelope_scan.py --roots`, seed 8, #3617): the
     # split went between them, not into the wide panel above (8.2e-6 before).
     "two-roots-at-theta-r": (_SOIL_3617, 0.0049042, 0.428708, 0.6546833, 1e-10),
+    # `envelope_scan.py --roots`, seeds 11-40, session 22: n = 1.48, a panel 110x
+    # wider than its distance to theta_r under u^3 (1.2e-5 before) ...
+    "u3-at-high-n": (_SOIL_31_7790, 0.597557, 0.488666, 0.6556307, 1e-6),
+    # ... n = 0.82 (2.2e-6 before) ...
+    "u3-at-n-0.82": (_SOIL_34_1280, 0.5484598, 0.3680746, 0.3602017, 1e-3),
+    # ... and one root next to the region's lower third, which was the other cut:
+    # panel 0 ended 0.08 of its width below the root (9.5e-7 before).
+    "root-next-to-a-third": (_SOIL_11_5681, 0.5887075, 0.3206475, 0.0720019, -1e-13),
     # Shallow in cohesive soil: the polynomial cosine's error at 0 (1.2e-7 before).
     "shallow-cohesive": ("wong-snow-us", 0.0032241, 0.3013677, 0.0, 1e-4),
 }  # fmt: skip
