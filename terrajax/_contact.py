@@ -25,14 +25,13 @@ non-integer power would not): S(u) = u^3 at theta_r (u^n becomes
 u^(3n+2)), S(u) = 1 - (1 - u)^2 at theta_f, where the shear layer also lies
 (u^n becomes u^(2n+1)). An inner rear panel much wider than its distance
 to theta_r (a j_x root just above it) is graded towards its start, S(u) =
-u^2 beyond 8x, u^3 beyond 30x (`crowded_rear_rule`); a front j_x root just below theta_f, inside the
-shear layer's cut, takes that cut's place (the front panels then grade
-geometrically from the root), and where the front's geometric cuts are more
-than 7x apart its inner panels are graded towards theta_f, 1 - (1 - u)^2
-(`steep_front_rule`). States with a skid reversal
-(`Soil.skid_transition`) have shear layers on both sides of the cut theta_t
-and so keep nodes
-clustered at both ends of every inner panel (the cubic smoothstep
+u^2 beyond 8x, u^3 beyond 75x or 300x (`crowded_rear_rule`); a front j_x
+root just below theta_f, inside the shear layer's cut, takes that cut's
+place (the front panels then grade geometrically from the root), and where
+the front's geometric cuts are more than 3x apart its inner panels are
+graded towards theta_f by a sinh map (`graded_front_rules`). States with a
+skid reversal (`Soil.skid_transition`) have shear layers on both sides of
+the cut theta_t and so keep nodes clustered at both ends of every inner panel (the cubic smoothstep
 3u^2 - 2u^3), with the power 2 at the outer ends. Measured worst errors
 over the contract's envelope (480 random states, docs/model.md): 3.1e-8 of
 the load at 8 nodes per panel against 2.4e-8 with the smoothstep rule
@@ -67,10 +66,9 @@ from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, s
 from ._params import Soil, Wheel
 from ._rules import (
     CROWDED_RATIO,
-    STEEP_FRONT_RATIO,
     crowded_rear_rule,
     panel_rules,
-    steep_front_rule,
+    graded_front_rules,
 )
 
 __all__ = [
@@ -276,17 +274,18 @@ def _contact_integrals(
             jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
             for a, b in zip(paper_rule, reversal_rule)
         )
-        # Where the front's geometric ratio exceeds 7, each inner front panel is
-        # over 6x wider than its distance to theta_f (a thin shear layer, often
-        # beside a thicker lateral one): those states take `steep_front_rule`,
-        # chosen per state like the reversal rule (a test per node on the front
-        # rows made `tj.wheel_forces` 1.7x slower under `tj.jit`; docs/model.md).
-        # From 5 (session 20) it graded panels only ~4x wider, where plain
-        # Gauss-Legendre is better: 2.8e-7 of the load with a j_x root just
-        # below theta_f (review, session 21); the two-layer state needs < 10.
-        steep = col((ratio > STEEP_FRONT_RATIO) & ~reversal)
-        steep_u, steep_w = (jnp.asarray(x, dtype) for x in steep_front_rule(nodes))
-        u_f, w_f = jnp.where(steep, steep_u, u_f), jnp.where(steep, steep_w, w_f)
+        # Where the front's geometric ratio exceeds 3, each inner front panel is
+        # over 2x wider than its distance to theta_f (a thin shear layer, or a
+        # j_x root next to theta_f): those states take a sinh-graded rule
+        # (`graded_front_rules`), chosen per state like the reversal rule from
+        # constants (a test per node on the front rows made `tj.wheel_forces`
+        # 1.7x slower under `tj.jit`, and per-state sinh nodes 1.14x; session
+        # 22). Plain Gauss-Legendre left 1-2e-7 of the load at ratios of 5-7.5,
+        # and the power 1 - (1 - u)^2 of sessions 20-21 above 7 up to 2e-7.
+        for start, graded_u, graded_w in graded_front_rules(nodes):
+            graded = col((ratio > start) & ~reversal)
+            u_f = jnp.where(graded, jnp.asarray(graded_u, dtype), u_f)
+            w_f = jnp.where(graded, jnp.asarray(graded_w, dtype), w_f)
         # The reversal rule (the smoothstep) already clusters nodes at both ends.
         crowded = [
             tuple(

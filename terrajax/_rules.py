@@ -15,12 +15,15 @@ __all__ = [
     "gauss_legendre",
     "panel_rules",
     "crowded_rear_rule",
-    "steep_front_rule",
+    "graded_front_rules",
     "CROWDED_RATIO",
     "VERY_CROWDED_RATIO",
     "VERY_CROWDED_RATIO_BLUNT",
     "SHARP_N",
-    "STEEP_FRONT_RATIO",
+    "GRADED_FRONT_RATIO",
+    "FRONT_GRADING",
+    "FRONT_LADDER",
+    "MAX_FRONT_RATIO",
 ]
 
 
@@ -93,25 +96,60 @@ def crowded_rear_rule(nodes: int, power: int = 2) -> tuple[np.ndarray, np.ndarra
     return tuple(np.stack([r[0]] + [g] * (len(r) - 1)) for r, g in zip((rear_u, rear_w), graded))
 
 
-#: A state whose front geometric cuts are more than this many times apart takes
-#: `steep_front_rule` (`terrajax._contact` says why 7).
-STEEP_FRONT_RATIO = 7.0
+#: A state whose front geometric cuts are more than this many times apart
+#: grades its inner front panels towards theta_f (`graded_front_rules`) ...
+GRADED_FRONT_RATIO = 3.0
+#: ... with a sinh map of strength mu = 0.75 asinh(ratio - 1) ...
+FRONT_GRADING = 0.75
+#: ... rounded to a ladder of this factor.
+FRONT_LADDER = 1.3
+#: The front's largest geometric ratio: a j_x root that replaces the layer's
+#: cut is floored at 1e-6 of the region (`terrajax._contact`).
+MAX_FRONT_RATIO = 100.0
 
 
-def steep_front_rule(nodes: int) -> tuple[np.ndarray, np.ndarray]:
-    """The front rule of a state whose front cuts are far apart (float64 NumPy).
+def graded_front_rules(nodes: int) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    """The front rules of states whose front cuts are far apart (float64 NumPy).
 
-    Returns (nodes, weights) of shape (4, nodes): the inner front panels
-    graded towards theta_f (u = 1), S(u) = 1 - (1 - u)^2, front panel 3 as in
-    `panel_rules`. Where the geometric cuts are more than 7 times apart, each
-    inner panel is over 6 times wider than its distance to theta_f, where the
-    stress is singular (`terrajax._contact`).
+    An inner front panel R times wider than its distance e to theta_f, where
+    the stress is singular (`terrajax._contact`: R = ratio - 1 for the
+    front's geometric ratio), gets the sinh map (Johnston & Elliott 2005)
+    theta_f - theta = e (1 + sinh(mu (1 - u))), mu = asinh(R) at full
+    strength: it moves the singularity from 1/R of the width beyond the
+    panel's end to asinh(1)/mu in u, about 0.4 against 0.22 at R = 4.6, so
+    that 8 nodes reach ~5e-9 of the load where plain Gauss-Legendre left
+    1-2e-7 (a j_x root at theta_f, docs/model.md). 0.75 of that strength
+    keeps the panel's far end fine enough (0.6 and 0.9 were worse). mu is
+    rounded to a ladder of factor `FRONT_LADDER` (1.5 was worse), so the
+    rules are constants selected per state.
+
+    Returns a list of (ratio, nodes, weights), ascending in ratio: a state
+    whose geometric ratio exceeds `ratio` takes that rule (the last such);
+    nodes and weights have shape (4, nodes), the inner front panels graded
+    and front panel 3 as in `panel_rules`.
+
+    References:
+        P. R. Johnston, D. Elliott, "A sinh transformation for evaluating
+        nearly singular boundary element integrals", Int. J. Numer. Methods
+        Eng. 62(4), 564-578, 2005.
     """
     u, w = gauss_legendre(nodes)
     v = 1.0 - u
     front_u, front_w = panel_rules(nodes, False)[2:]
-    graded = (1.0 - v * v, 2.0 * w * v)
-    return tuple(
-        np.concatenate([np.stack([g] * (len(f) - 1)), f[-1:]])
-        for f, g in zip((front_u, front_w), graded)
-    )
+    first = FRONT_GRADING * np.arcsinh(GRADED_FRONT_RATIO - 1.0)
+    rules, level = [], 0
+    while True:
+        mu = first * FRONT_LADDER**level
+        # The ratio where rounding log(mu) to the ladder moves to this level.
+        start = 1.0 + np.sinh(mu / np.sqrt(FRONT_LADDER) / FRONT_GRADING)
+        if level == 0:
+            start = GRADED_FRONT_RATIO
+        if start >= MAX_FRONT_RATIO:
+            return rules
+        graded = (1.0 - np.sinh(mu * v) / np.sinh(mu), w * mu * np.cosh(mu * v) / np.sinh(mu))
+        node_u, node_w = (
+            np.concatenate([np.stack([g] * (len(f) - 1)), f[-1:]])
+            for f, g in zip((front_u, front_w), graded)
+        )
+        rules.append((float(start), node_u, node_w))
+        level += 1

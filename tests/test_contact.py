@@ -242,17 +242,42 @@ _SOIL_1523 = dict(
 )  # fmt: skip
 
 
-@pytest.mark.parametrize("offset", [1e-13, 1e-5])
-def test_a_root_just_below_theta_f_keeps_the_default_level(offset):
-    """A braking slip s = cos(theta_f) - 1 + offset puts a j_x root just below
-    theta_f (a review's slip scan, session 21). Its front cuts are ~5x apart,
-    where the steep front rule took panels only ~4x wider than their distance to
-    theta_f: 2.8e-7 of the load before, plain Gauss-Legendre 1e-9 there."""
-    ratio, radius, width = 0.44090873, 0.3907898, 0.15
+_SOIL_12_14678 = dict(
+    c=4784.4343244, phi=0.7410817, kc=13722.1828618, kphi=241886.9533259, n=0.8895684,
+    kx0=0.0057006, kx1=0.0098234, ky0=0.0447478, ky1=0.0281391, rho=1602.3522498,
+    a0=0.1034127, a1=0.0458406, lam=0.8296654,
+)  # fmt: skip
+_SOIL_18_16991 = dict(
+    c=3519.3468654, phi=0.6925169, kc=14105.8984468, kphi=1849487.3575221, n=1.1252188,
+    kx0=0.0062635, kx1=0.0371063, ky0=0.0406731, ky1=0.0383676, rho=1198.7660632,
+    a0=0.2109316, a1=-0.0587027, lam=0.734359,
+)  # fmt: skip
+#: Braking states whose j_x root lies just below theta_f, s = cos(theta_f) - 1 +
+#: offset: (soil, h/r, radius, width, slip angle, offset).
+ROOT_BELOW_THETA_F = {
+    # A review's slip scan (session 21): front cuts ~5x apart, where the power
+    # rule 1 - (1 - u)^2 took panels only ~4x wider than their distance to
+    # theta_f (2.8e-7 of the load; plain Gauss-Legendre 1e-9 there).
+    "review-1e-13": (_SOIL_1523, 0.44090873, 0.3907898, 0.15, 0.0, 1e-13),
+    "review-1e-5": (_SOIL_1523, 0.44090873, 0.3907898, 0.15, 0.0, 1e-5),
+    # `envelope_scan.py --roots` (session 22): cuts 7.5x apart, where the power
+    # rule left 1.9e-7 ...
+    "ratio-7.5": (_SOIL_12_14678, 0.2042318, 0.4901972, 0.2262613, 0.1287805, 1e-7),
+    # ... and 5x apart, where plain Gauss-Legendre left 1.1e-7.
+    "ratio-5": (_SOIL_18_16991, 0.5408139, 0.4648554, 0.0602954, -0.0438976, 1e-5),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("state", ROOT_BELOW_THETA_F.values(), ids=ROOT_BELOW_THETA_F.keys())
+def test_a_root_just_below_theta_f_keeps_the_default_level(state):
+    """The widest inner front panel is several times wider than its distance to
+    theta_f; the sinh-graded rules (`graded_front_rules`, session 22) keep these
+    states at 1e-9 to 1e-8 of the load (measured), within the default level."""
+    soil, ratio, radius, width, beta, offset = state
     slip = (1 - ratio) - 1 + offset
-    theirs = ref.forces_at_sinkage(_SOIL_1523, radius, width, ratio * radius, slip, 0.0)
+    theirs = ref.forces_at_sinkage(soil, radius, width, ratio * radius, slip, beta)
     ours = tj.forces_at_sinkage(
-        tj.Soil(**_SOIL_1523), tj.Wheel(radius=radius, width=width), ratio * radius, slip, 0.0
+        tj.Soil(**soil), tj.Wheel(radius=radius, width=width), ratio * radius, slip, beta
     )
     scale = max(abs(theirs[k]) for k in FORCES[:3])
     for k, e in scale_errors(ours, theirs, radius, scale).items():
