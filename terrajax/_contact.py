@@ -202,7 +202,13 @@ def _contact_integrals(
         rate = r * jnp.maximum(jnp.abs(kappa_cos), kappa * jnp.abs(tan_beta) * k_x / k_y)
         # sin(theta_t) = sin(theta_f) - chord_t, exactly.
         rear_cuts, front_root, has_front_root, has_rear_root, first_is_root = jx_crossings(
-            theta_f - c_t, theta_r, theta_m, sin_f - chord_t, rho_s * q, driving
+            theta_f - c_t,
+            theta_r,
+            theta_m,
+            sin_f - chord_t,
+            rho_s * q,
+            driving,
+            quadratic_start=grade,  # exact roots for the reference grade
         )
         # Front cuts, as offsets from theta_f: one at a few e-folding widths of the
         # shear layer, one at the j_x crossing or else geometrically between the

@@ -311,8 +311,15 @@ class _Model:
         pts += [self.tf - span * 10.0 ** (-k) for k in range(1, 13)]
         if self.zone:
             pts += [self.t0 + sgn * span * 10.0 ** (-k) for k in range(1, 13) for sgn in (-1, 1)]
-        pts = sorted({p for p in pts if self.tr < p < self.tf})
-        return pts
+        # quad fails on subintervals near rounding width (a j_x root 1e-15 below
+        # theta_f reported an error of 6e-3 and was 5.5e-6 off): points within
+        # 1e-12 of the patch from an end or from the previous point are dropped.
+        tiny = 1e-12 * (self.tf - self.tr)
+        kept = [self.tr]
+        for p in sorted(p for p in pts if self.tr + tiny < p < self.tf - tiny):
+            if p - kept[-1] > tiny:
+                kept.append(p)
+        return kept[1:]
 
     def integrate(self, f, pts):
         if self.tf <= self.tr:

@@ -303,6 +303,63 @@ def test_a_root_next_to_theta_r_keeps_both_levels(state):
             assert e <= tol, (nodes, k, e)
 
 
+#: States where the reference grade was beyond its 1e-10 (session 22): (soil,
+#: radius, width, sinkage, slip, slip angle). Full precision: the j_x roots move
+#: with the last digits.
+REFERENCE_GRADE_STATES = {
+    # Two rear roots at h/r 0.57 (a review's slip window): from the cubic's start
+    # four Newton steps left them 0.013 and 0.023 rad off (3.7e-8 of the load).
+    "deep-rear-roots": (
+        dict(
+            c=4795.181278697375, phi=0.6195481952056909, kc=19029.588578835202,
+            kphi=978015.0449541333, n=1.2836037185180804, kx0=0.030071499928841686,
+            kx1=0.022397168872264006, ky0=0.047940325909837586, ky1=0.0027073589698366598,
+            rho=1780.9312967722567, a0=0.5194078903404449, a1=-0.11481339393669848,
+            lam=0.5273455207119639,
+        ),
+        0.4488629041366206, 0.12782939821126732, 0.2547259482723909,
+        -0.15789600587658034, 0.4892937259976575,
+    ),
+    # The same at h/r 0.53 (8.3e-9).
+    "deep-rear-roots-2": (
+        dict(
+            c=2738.1287504460606, phi=0.5105858893039276, kc=11794.938173825409,
+            kphi=1927823.5998176886, n=1.2905448003704278, kx0=0.01772401860646789,
+            kx1=0.03656052110857252, ky0=0.04496561672931205, ky1=0.019578927998363922,
+            rho=1962.7727593413194, a0=0.4469409820159833, a1=0.12717883831990162,
+            lam=0.5180946217478922,
+        ),
+        0.32491869233914616, 0.05628645760277258, 0.1723065554869186,
+        -0.1463891470131342, 0.008726646259971648,
+    ),
+    # s = -h/r: a j_x root 1e-15 below theta_f. SciPy's quad failed on the
+    # breakpoints there (5.5e-6 off; `reference.breakpoints` now drops them);
+    # the kernel agreed with a dense quadrature all along.
+    "root-at-theta-f": (
+        "wong-clayey-soil", 0.11041435551376164, 0.292641463389795,
+        0.006850058163695715 * 0.11041435551376164, -0.00685005816369566, 0.2901898648924885,
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "state", REFERENCE_GRADE_STATES.values(), ids=REFERENCE_GRADE_STATES.keys()
+)
+def test_the_reference_grade_where_the_roots_are_hard_to_place(state):
+    soil, radius, width, sinkage, slip, beta = state
+    theirs_soil, our_soil = (
+        (ref_soil(soil), tj.soils.get(soil)) if isinstance(soil, str) else (soil, tj.Soil(**soil))
+    )
+    theirs = ref.forces_at_sinkage(theirs_soil, radius, width, sinkage, slip, beta)
+    scale = max(abs(theirs[k]) for k in FORCES[:3])
+    ours = tj.forces_at_sinkage(
+        our_soil, tj.Wheel(radius=radius, width=width), sinkage, slip, beta,
+        nodes=tj.REFERENCE_NODES,
+    )  # fmt: skip
+    for k, e in scale_errors(ours, theirs, radius, scale).items():
+        assert e <= REFERENCE_TOL, (k, e)
+
+
 def test_forces_at_sinkage_float32(at_sinkage_cases):
     soils, slip, beta, radius, width, sinkage, theirs = at_sinkage_cases
     ours = tj.forces_at_sinkage(
