@@ -23,19 +23,9 @@ exponentially there; only the two outer panels end at the singularity
 powers grade the nodes and leave the rest of the panel polynomial in u (a
 non-integer power would not): S(u) = u^3 at theta_r (u^n becomes
 u^(3n+2)), S(u) = 1 - (1 - u)^2 at theta_f, where the shear layer also lies
-(u^n becomes u^(2n+1)). An inner rear panel much wider than its distance
-to theta_r (a j_x root just above it) is graded towards its start, S(u) =
-u^2 beyond 8x, u^3 beyond 75x or 300x (`crowded_rear_rule`); a front j_x
-root just below theta_f, inside the shear layer's cut, takes that cut's
-place (the front panels then grade geometrically from the root), and where
-the front's geometric cuts are more than 3x apart its inner panels are
-graded towards theta_f by a sinh map (`graded_front_rules`). States with a
-skid reversal (`Soil.skid_transition`) have shear layers on both sides of
-the cut theta_t and so keep nodes clustered at both ends of every inner panel (the cubic smoothstep
-3u^2 - 2u^3), with the power 2 at the outer ends. Measured worst errors
-over the contract's envelope (480 random states, docs/model.md): 3.1e-8 of
-the load at 8 nodes per panel against 2.4e-8 with the smoothstep rule
-everywhere at 12. The breakpoints are
+(u^n becomes u^(2n+1)). Crowded inner rear panels, steep fronts and skid
+reversals take other rules chosen per state (`terrajax._rules`;
+docs/model.md, "Quadrature", with the measured errors). The breakpoints are
 found without gradient (`stop_gradient`): the integrand is continuous there,
 so the integral's derivative with respect to a breakpoint is exactly zero.
 
