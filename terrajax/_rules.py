@@ -3,8 +3,9 @@
 Gauss-Legendre nodes after a change of variables S(u) per panel: plain
 inside the panels, one-sided integer powers at the two singular ends of the
 patch (theta_r, theta_f), the cubic smoothstep inside the panels of a
-skid-reversal state; `terrajax._contact` explains why and gives the
-measured errors.
+skid-reversal state, powers towards theta_r for crowded inner rear panels
+and sinh maps towards theta_f for steeply graded fronts; `terrajax._contact`
+and docs/model.md explain why and give the measured errors.
 """
 
 from __future__ import annotations
