@@ -14,12 +14,19 @@ import jax.numpy as jnp
 from ._fastmath import acos_one_minus, fast_exp, fast_log, sin_cos_bounded
 from ._rules import CROWDED_RATIO, SHARP_N, VERY_CROWDED_RATIO, VERY_CROWDED_RATIO_BLUNT
 
-__all__ = ["jx_crossings", "split_rear_panel", "sorted_descending", "very_crowded_ratio"]
+__all__ = [
+    "REFERENCE_ROOT_STEPS",
+    "jx_crossings",
+    "split_rear_panel",
+    "sorted_descending",
+    "very_crowded_ratio",
+]
+
+#: Newton steps of `jx_crossings` at the reference grade (the default level: 4).
+REFERENCE_ROOT_STEPS = 12
 
 
-def jx_crossings(
-    theta_f, theta_r, theta_m, sin_f, q, driving, steps: int = 4, quadratic_start: bool = False
-):
+def jx_crossings(theta_f, theta_r, theta_m, sin_f, q, driving, steps: int = 4):
     """Inner breakpoints of the rear and front regions (no gradient).
 
     With g(theta) = q (theta_f - theta) - (sin theta_f - sin theta) (j_x up to
@@ -39,15 +46,14 @@ def jx_crossings(
     states of the contract's envelope, and with grousers and skid reversal);
     from the midpoint alone ten steps were needed.
 
-    `quadratic_start` (the reference grade): start both searches from the
-    quadratic about g's minimum at -theta*, -theta* +- sqrt(-2 g(-theta*) /
-    sin theta*), which is exact near a double root and close at deep sinkage,
-    where the small-angle cubic is not: from it, four steps left two rear
-    roots at h/r = 0.57 0.013 and 0.023 rad off, and the reference grade
-    3.7e-8 of the load off (a review, session 22). The default level keeps
-    the cubic: its rear rules were measured with those roots, and with exact
-    ones 16 of 200 000 `envelope_scan.py --roots` states went beyond its 1e-7
-    (roots right at theta_r; docs/model.md, "The review of session 22").
+    The reference grade takes `REFERENCE_ROOT_STEPS`: at deep sinkage the
+    cubic starts far off (h/r = 0.57: its discriminant says near-double where
+    the roots are 0.48 rad apart), and four steps left two rear roots 0.013
+    and 0.023 rad off, the reference grade 3.7e-8 of the load off (a review,
+    session 22). The default level keeps four: its rear rules were measured
+    with those roots, and with exact ones 16 of 200 000 `envelope_scan.py
+    --roots` states went beyond its 1e-7 (roots right at theta_r; docs/model.md,
+    "The review of session 22").
 
     Returns (rear_cuts, front_root, has_front_root, has_rear_root,
     first_is_root): `rear_cuts`, ascending in [theta_r, theta_m], are the
@@ -97,12 +103,6 @@ def jx_crossings(
     # The cubic's roots: + for root a (sign +1), - for root b (sign -1).
     cubic = 0.5 * (sign * jnp.sqrt(jnp.maximum(disc, 0.0)) - theta_f)
     x0 = jnp.where(disc > 0, jnp.clip(cubic, lo, hi), 0.5 * (lo + hi))
-    if quadratic_start:
-        # g ~ g(-theta*) + sin(theta*) (t + theta*)^2 / 2 about its minimum.
-        sin_star = jnp.sqrt(jnp.maximum(1.0 - q * q, 0.0))
-        g_star = g_and_slope(-theta_star)[0]
-        half = jnp.sqrt(jnp.maximum(-2.0 * g_star / jnp.maximum(sin_star, 1e-30), 0.0))
-        x0 = jnp.clip(-theta_star + sign * half, lo, hi)
     root_a, root_b = bracketed_root(lo, hi, sign, x0)
     # theta_m > 0 > -theta* >= root_b: root_b is always a rear-region root.
     rear_a = has_a & (root_a < theta_m)

@@ -45,6 +45,7 @@ import jax.numpy as jnp
 
 from ._angles import contact_angles, slip_kinematics
 from ._breakpoints import (
+    REFERENCE_ROOT_STEPS,
     jx_crossings,
     sorted_descending,
     split_rear_panel,
@@ -198,7 +199,7 @@ def _contact_integrals(
             sin_f - chord_t,
             rho_s * q,
             driving,
-            quadratic_start=grade,  # exact roots for the reference grade
+            steps=REFERENCE_ROOT_STEPS if grade else 4,  # exact roots for the reference
         )
         # Front cuts, as offsets from theta_f: one at a few e-folding widths of the
         # shear layer, one at the j_x crossing or else geometrically between the
