@@ -16,6 +16,7 @@ from ._rules import CROWDED_RATIO, SHARP_N, VERY_CROWDED_RATIO, VERY_CROWDED_RAT
 
 __all__ = [
     "REFERENCE_ROOT_STEPS",
+    "front_cuts",
     "jx_crossings",
     "split_rear_panel",
     "sorted_descending",
@@ -218,3 +219,74 @@ def very_crowded_ratio(n):
     """
     n = jax.lax.stop_gradient(n)
     return jnp.where(n < SHARP_N, VERY_CROWDED_RATIO, VERY_CROWDED_RATIO_BLUNT)
+
+
+def front_cuts(
+    theta_f, theta_r, theta_m, c_t, layer, front_root, has_front_root, has_rear_root, rear_cuts
+):
+    """The front region's three inner cuts, as offsets from theta_f (rad).
+
+    One cut lies at the shear layer's edge, `layer` (a few e-folding widths of
+    the shear factor, clipped to [1e-3, 0.25] of the region theta_f -
+    theta_m), and two grow geometrically from it towards theta_m, so that
+    panel widths grow by a bounded ratio. A j_x root (`front_root`, where
+    `has_front_root`) replaces the geometric cut nearer it in log distance, or
+    the layer's cut where it lies inside it. With a skid reversal (`c_t` =
+    theta_f - theta_t > 0) the cuts are theta_t (the kink of j_x), the rear
+    zone's layer below it or its j_x root, and a thin layer at theta_f (j_y);
+    a layer that reaches past theta_m is cut in the rear region instead:
+    `rear_cuts` (from `jx_crossings`) move there unless `has_rear_root`.
+
+    Returns (cuts, ratio, reversal, rear_cuts): the three cuts stacked on a
+    trailing axis, descending; the front's geometric ratio
+    (`terrajax._rules.graded_front_rules` grades the states where it exceeds
+    3); where a reversal is cut; the rear region's two cuts. No gradient
+    flows through a cut but theta_t of a reversal: a locked wheel's shear
+    factor jumps from -1 to +1 there, so the moving panel edge carries the
+    jump's share of the derivative.
+    """
+    span = theta_f - theta_m
+    layer_cut = jnp.clip(layer, 1e-3 * span, 0.25 * span)
+    root_cut = theta_f - front_root
+    # A root inside the layer's cut replaces it, so that the next panel is not
+    # many times wider than its distance to theta_f, where the stress is
+    # singular (docs/model.md: 24x, 1.6e-7 of the load, before); floored where
+    # it is closer than 1e-6 of the region, which leaves a negligible panel.
+    deep = has_front_root & (root_cut < layer_cut) & (c_t <= 0)
+    layer_cut = jnp.where(deep, jnp.maximum(root_cut, 1e-6 * span), layer_cut)
+    # The cube root as exp(log / 3), both vectorised by XLA:CPU; its cbrt is a
+    # scalar call (~10 ns), evaluated once per stacked cut (measured: one F_z
+    # 425 -> 391 ns/state; the polynomial log here was slower, 470).
+    ratio = jnp.exp(jnp.log(span / layer_cut) / 3.0)
+    g1, g2 = layer_cut * ratio, layer_cut * ratio * ratio
+    # Else the geometric cut nearest the root (in log distance) becomes the
+    # root: g1 is the nearer where root_cut^2 < g1 g2 = layer_cut span.
+    use1 = has_front_root & ~deep & (root_cut * root_cut < layer_cut * span)
+    use2 = has_front_root & ~deep & ~use1
+    g1 = jnp.where(use1, root_cut, g1)
+    g2 = jnp.where(use2, root_cut, g2)
+    reversal = c_t > 0
+    below_t = c_t + layer_cut
+    overflow = reversal & (below_t > span) & ~has_front_root
+    g2 = jnp.where(
+        reversal,
+        jnp.where(
+            has_front_root, root_cut, jnp.where(overflow, jnp.sqrt(layer_cut * c_t), below_t)
+        ),
+        g2,
+    )
+    layer_cut = jnp.where(reversal, jnp.minimum(layer_cut, 0.5 * c_t), layer_cut)
+    # Graded like the front: the layer's cut, then geometrically towards theta_r.
+    rear_span = theta_m - theta_r
+    excess = jnp.clip(below_t - span, 1e-3 * rear_span, 0.25 * rear_span)
+    move = overflow & ~has_rear_root
+    rear_cuts = jax.lax.stop_gradient(
+        (
+            jnp.where(move, theta_m - jnp.sqrt(excess * rear_span), rear_cuts[0]),
+            jnp.where(move, theta_m - excess, rear_cuts[1]),
+        )
+    )
+    g1 = jnp.where(reversal, c_t, jax.lax.stop_gradient(g1))
+    layer_cut, g2 = jax.lax.stop_gradient((layer_cut, g2))
+    cuts = jnp.stack(sorted_descending(*jnp.broadcast_arrays(layer_cut, g1, g2)), -1)
+    return cuts, ratio, reversal, rear_cuts

@@ -46,8 +46,8 @@ import jax.numpy as jnp
 from ._angles import contact_angles, slip_kinematics
 from ._breakpoints import (
     REFERENCE_ROOT_STEPS,
+    front_cuts,
     jx_crossings,
-    sorted_descending,
     split_rear_panel,
     very_crowded_ratio,
 )
@@ -201,55 +201,20 @@ def _contact_integrals(
             driving,
             steps=REFERENCE_ROOT_STEPS if grade else 4,  # exact roots for the reference
         )
-        # Front cuts, as offsets from theta_f: one at a few e-folding widths of the
-        # shear layer, one at the j_x crossing or else geometrically between the
-        # layer cut and theta_m, so panel widths grow by a bounded ratio.
-        layer_cut = jnp.clip(
-            LAYER_WIDTHS * k_x / jnp.maximum(rate, 1e-30), 1e-3 * span, 0.25 * span
-        )
-        # The cube root as exp(log / 3), both vectorised by XLA:CPU; its cbrt is a
-        # scalar call (~10 ns), evaluated once per stacked cut (measured: one F_z
-        # 425 -> 391 ns/state; the polynomial log here was slower, 470).
-        root_cut = theta_f - front_root
-        # A root inside the layer's cut replaces it, so that the next panel is not
-        # many times wider than its distance to theta_f, where the stress is
-        # singular (docs/model.md: 24x, 1.6e-7 of the load, before); floored where
-        # it is closer than 1e-6 of the region, which leaves a negligible panel.
-        deep = has_front_root & (root_cut < layer_cut) & (c_t <= 0)
-        layer_cut = jnp.where(deep, jnp.maximum(root_cut, 1e-6 * span), layer_cut)
-        ratio = jnp.exp(jnp.log(span / layer_cut) / 3.0)
-        g1, g2 = layer_cut * ratio, layer_cut * ratio * ratio
-        # Else replace the geometric cut nearest the root (in log distance) by the
-        # root: g1 is the nearer where root_cut^2 < g1 g2 = layer_cut span.
-        use1 = has_front_root & ~deep & (root_cut * root_cut < layer_cut * span)
-        use2 = has_front_root & ~deep & ~use1
-        g1 = jnp.where(use1, root_cut, g1)
-        g2 = jnp.where(use2, root_cut, g2)
-        # With a skid reversal the cuts are: theta_t (the kink of j_x), the rear
-        # zone's layer below it or its j_x root, and a thin layer at theta_f (j_y).
-        # A layer that reaches past theta_m (theta_t near theta_m) is cut in the
-        # rear region instead, where its rear cuts are not j_x roots.
-        reversal = c_t > 0
-        below_t = c_t + layer_cut
-        overflow = reversal & (below_t > span) & ~has_front_root
-        g1 = jnp.where(reversal, c_t, g1)
-        g2 = jnp.where(
-            reversal,
-            jnp.where(
-                has_front_root, root_cut, jnp.where(overflow, jnp.sqrt(layer_cut * c_t), below_t)
-            ),
-            g2,
-        )
-        layer_cut = jnp.where(reversal, jnp.minimum(layer_cut, 0.5 * c_t), layer_cut)
-        # Graded like the front: the layer's cut, then geometrically towards theta_r.
-        rear_span = theta_m - theta_r
-        excess = jnp.clip(below_t - span, 1e-3 * rear_span, 0.25 * rear_span)
-        move = overflow & ~has_rear_root
-        rear_cuts = jax.lax.stop_gradient(
-            (
-                jnp.where(move, theta_m - jnp.sqrt(excess * rear_span), rear_cuts[0]),
-                jnp.where(move, theta_m - excess, rear_cuts[1]),
-            )
+        # Front cuts as offsets from theta_f (and the rear cuts moved where a
+        # reversal's layer reaches past theta_m); LAYER_WIDTHS e-folding widths
+        # of the shear layer give its cut.
+        layer = LAYER_WIDTHS * k_x / jnp.maximum(rate, 1e-30)
+        cuts, ratio, reversal, rear_cuts = front_cuts(
+            theta_f,
+            theta_r,
+            theta_m,
+            c_t,
+            layer,
+            front_root,
+            has_front_root,
+            has_rear_root,
+            rear_cuts,
         )
         # A fourth rear panel splits the worst of the three; the cut logic is
         # materialised once per state (`terrajax._materialize`).
@@ -257,13 +222,6 @@ def _contact_integrals(
         rear_cuts = materialized(
             *split_rear_panel(theta_r, rear_cuts, theta_m, first_is_root, very_limit)
         )
-        # Offsets from theta_f, decreasing: the front panels' inner edges. The
-        # integrand is continuous at every cut but theta_t of a locked wheel, where
-        # the shear factor jumps from -1 to +1: that cut keeps its gradient, so the
-        # moving panel edge carries the jump's share of the derivative.
-        g1 = jnp.where(reversal, c_t, jax.lax.stop_gradient(g1))
-        layer_cut, g2 = jax.lax.stop_gradient((layer_cut, g2))
-        cuts = jnp.stack(sorted_descending(*jnp.broadcast_arrays(layer_cut, g1, g2)), -1)
 
         # Per state: the reversal rule where theta_t is a cut, else the paper rule.
         reversal_rule = panel_rules(nodes, True)
