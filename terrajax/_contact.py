@@ -55,12 +55,9 @@ from ._fastmath import fast_exp, sin_versine
 from ._materialize import materialized
 from ._laws import NO_STRESS, bulldozing_coefficients, safe_log, shear_factor, stress_exponent
 from ._params import Soil, Wheel
-from ._rules import (
-    CROWDED_RATIO,
-    crowded_rear_rule,
-    panel_rules,
-    graded_front_rules,
-)
+from ._reversal import near_locked_reversal
+from ._rule_choice import chosen_rules
+from ._rules import CROWDED_RATIO, panel_rules
 
 __all__ = [
     "contact_integrals",
@@ -169,6 +166,17 @@ def _contact_integrals(
     sin_t, vers_t = sin_versine(c_t, grade)
     chord_t = sin_f * vers_t + cos_f * sin_t  # sin(theta_f) - sin(theta_t)
     cos_t0 = cos_f + sin_f * sin_t - cos_f * vers_t  # cos(theta_t)
+    # Front zone (theta > theta_t) of a reversal: Wong & Reece's j_x, zero at
+    # theta_t and theta_f, slope chord_t / c_t (cos theta_f where c_t = 0).
+    # Below c_t = 1e-3 its Taylor series (error ~c_t^4 / 120): the quotient's
+    # derivative squares c_t, which underflows in float32 for the c_t ~ 1e-20 of
+    # a slip ~ -1e-9 (an infinite dF/ds before; review, session 21).
+    wide = c_t > 1e-3
+    c_small = jnp.where(wide, 0.0, c_t)
+    series = cos_f * (1.0 - c_small * c_small / 6.0) + sin_f * c_small * (
+        0.5 - c_small * c_small / 24.0
+    )
+    zone_slope = jnp.where(wide, chord_t / jnp.where(wide, c_t, 1.0), series)
     dtype = jnp.result_type(theta_f)
     n_law = stress_exponent(soil, slip)  # slip- and skid-sinkage
 
@@ -219,45 +227,42 @@ def _contact_integrals(
         # A fourth rear panel splits the worst of the three; the cut logic is
         # materialised once per state (`terrajax._materialize`).
         very_limit = very_crowded_ratio(n_law)
-        rear_cuts = materialized(
-            *split_rear_panel(theta_r, rear_cuts, theta_m, first_is_root, very_limit)
+        # A skid reversal near a locked wheel lends the rear row to the zone below
+        # theta_t, whose layers get panels of their own (`terrajax._reversal`).
+        lend, lend_rear, lend_front, level = near_locked_reversal(
+            theta_f,
+            theta_r,
+            theta_m,
+            c_t,
+            n_law,
+            r * jnp.abs(kappa_cos) / k_x,
+            (r * w * (cos_t0 - zone_slope) / k_x, r * w * (zone_slope - cos_f) / k_x),
+            r * w * jnp.abs(tan_beta) / k_y,
+            ~locked & ~has_rear_root & ~has_front_root,
         )
+        split = split_rear_panel(theta_r, rear_cuts, theta_m, first_is_root, very_limit)
+        inner = [jnp.where(lend, a, b) for a, b in zip(lend_rear, split)]
+        *inner, level = materialized(*inner, level)
+        # theta_m keeps its gradient (the stress law's equivalent angle moves with it).
+        edges = (*inner, jnp.where(lend, jax.lax.stop_gradient(lend_rear[3]), theta_m))
 
-        # Per state: the reversal rule where theta_t is a cut, else the paper rule.
-        reversal_rule = panel_rules(nodes, True)
-        u_r, w_r, u_f, w_f = (
-            jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
-            for a, b in zip(paper_rule, reversal_rule)
-        )
-        # Where the front's geometric ratio exceeds 3, each inner front panel is
-        # over 2x wider than its distance to theta_f (a thin shear layer, or a
-        # j_x root next to theta_f): those states take a sinh-graded rule
-        # (`graded_front_rules`), chosen per state like the reversal rule from
-        # constants (a test per node on the front rows made `tj.wheel_forces`
-        # 1.7x slower under `tj.jit`, and per-state sinh nodes 1.14x; session
-        # 22). Plain Gauss-Legendre left 1-2e-7 of the load at ratios of 5-7.5,
-        # and the power 1 - (1 - u)^2 of sessions 20-21 above 7 up to 2e-7.
-        for start, graded_u, graded_w in graded_front_rules(nodes):
-            graded = col((ratio > start) & ~reversal)
-            u_f = jnp.where(graded, jnp.asarray(graded_u, dtype), u_f)
-            w_f = jnp.where(graded, jnp.asarray(graded_w, dtype), w_f)
-        # The reversal rule (the smoothstep) already clusters nodes at both ends.
-        crowded = [
-            tuple(
-                jnp.where(col(reversal), jnp.asarray(b, dtype), jnp.asarray(a, dtype))
-                for a, b in zip(crowded_rear_rule(nodes, power), reversal_rule[:2])
-            )
-            for power in (2, 3)
-        ]
+        # Per state: the reversal, graded-front or near-locked rules (`chosen_rules`).
+        u_r, w_r, u_f, w_f, crowded = chosen_rules(nodes, dtype, reversal, ratio, lend, level)
         # Panels as arc = theta_f - theta = start - width * S(u), and (rear
         # only) the stress law's offset theta_f - theta_e = (theta - theta_r)
         # (theta_f - theta_m) / (theta_m - theta_r) = eq_start + eq_width S(u).
-        rear = jnp.stack(jnp.broadcast_arrays(theta_r, *rear_cuts, theta_m), axis=-1)
+        # A lent rear panel above theta_m takes the front's law: offset = arc.
+        rear = jnp.stack(jnp.broadcast_arrays(theta_r, *edges), axis=-1)
         rear = rear[..., None]
         start_r, width_r = col(theta_f) - rear[..., :-1, :], rear[..., 1:, :] - rear[..., :-1, :]
         ratio_eq = col((theta_f - theta_m) / (theta_m - theta_r))
         eq_start, eq_width = (rear[..., :-1, :] - col(theta_r)) * ratio_eq, width_r * ratio_eq
+        above_m = col(lend) & (rear[..., :-1, :] >= col(theta_m))
+        eq_start = jnp.where(above_m, start_r, eq_start)
+        eq_width = jnp.where(above_m, -width_r, eq_width)
         front = jnp.concatenate([col(span), cuts[..., None], jnp.zeros_like(col(span))], axis=-2)
+        lent_front = jnp.stack(jnp.broadcast_arrays(*lend_front, jnp.zeros_like(c_t)), -1)
+        front = jnp.where(col(lend), jax.lax.stop_gradient(lent_front)[..., None], front)
         start_f, width_f = front[..., :-1, :], front[..., :-1, :] - front[..., 1:, :]
 
     sf, cf, rn = col(sin_f), col(cos_f), col(r)
@@ -268,17 +273,7 @@ def _contact_integrals(
     tan_phi, cohesion = col(rho_s * jnp.tan(soil.phi)), col(rho_s * soil.c)
     drive, q_c, creep = col(driving), col(rho_s * q), col(1.0 - slip)
     rho_c, c_t_c, chord_t_c = col(rho_s), col(c_t), col(chord_t)
-    # Front zone (theta > theta_t) of a reversal: Wong & Reece's j_x, zero at
-    # theta_t and theta_f, slope chord_t / c_t (cos theta_f where c_t = 0).
-    # Below c_t = 1e-3 its Taylor series (error ~c_t^4 / 120): the quotient's
-    # derivative squares c_t, which underflows in float32 for the c_t ~ 1e-20 of
-    # a slip ~ -1e-9 (an infinite dF/ds before; review, session 21).
-    wide = c_t > 1e-3
-    c_small = jnp.where(wide, 0.0, c_t)
-    series = cos_f * (1.0 - c_small * c_small / 6.0) + sin_f * c_small * (
-        0.5 - c_small * c_small / 24.0
-    )
-    slope_t = col(jnp.where(wide, chord_t / jnp.where(wide, c_t, 1.0), series))
+    slope_t = col(zone_slope)
     scale_x, locked_c = col(w / k_x), col(locked)
     rb = r * b
     rb_c = col(rb)

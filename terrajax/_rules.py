@@ -25,6 +25,13 @@ __all__ = [
     "FRONT_GRADING",
     "FRONT_LADDER",
     "MAX_FRONT_RATIO",
+    "reversal_layer_rules",
+    "REVERSAL_LAYER_WIDTHS",
+    "REVERSAL_FRONT_LAYER_WIDTHS",
+    "REVERSAL_Y_LAYER_WIDTHS",
+    "REVERSAL_LAYER_MU",
+    "REVERSAL_MU_LADDER",
+    "REVERSAL_FRONT_MU",
 ]
 
 
@@ -154,3 +161,70 @@ def graded_front_rules(nodes: int) -> list[tuple[float, np.ndarray, np.ndarray]]
         )
         rules.append((float(start), node_u, node_w))
         level += 1
+
+
+#: A near-locked skid reversal's layer panels span this many e-folding widths
+#: of the shear factor at theta_t (both sides) ...
+REVERSAL_LAYER_WIDTHS = 20.0
+#: ... this many of the front zone's at theta_f ...
+REVERSAL_FRONT_LAYER_WIDTHS = 50.0
+#: ... and this many of j_y's at theta_f, inside the last (`terrajax._reversal`).
+REVERSAL_Y_LAYER_WIDTHS = 6.0
+#: The sinh strength of the layer panels: mu = 0.6 asinh(20).
+REVERSAL_LAYER_MU = 0.6 * float(np.arcsinh(REVERSAL_LAYER_WIDTHS))
+#: The sinh strengths of the front zone's inner panel, graded towards theta_f:
+#: two of a ladder of factor 1.5 (`reversal_layer_rules`; five from 1.5 were
+#: no better on 600 states, one alone worse) ...
+REVERSAL_MU_LADDER = (3.375, 5.0625)
+#: ... and of its layer panel at theta_f.
+REVERSAL_FRONT_MU = 3.375
+
+
+def _sinh_towards_end(u, w, mu):
+    """S(u) = 1 - sinh(mu (1 - u)) / sinh(mu): nodes graded towards u = 1."""
+    return 1.0 - np.sinh(mu * (1.0 - u)) / np.sinh(mu), w * mu * np.cosh(mu * (1.0 - u)) / np.sinh(
+        mu
+    )
+
+
+def reversal_layer_rules(nodes: int) -> dict[str, np.ndarray]:
+    """The rules of a near-locked skid reversal's panels (float64 NumPy).
+
+    The rear row covers [theta_r, theta_t] (`terrajax._reversal`): panel 0
+    u^2 at theta_r (as the reversal rule's), panel 1 plain, panels 2 and 3
+    graded towards theta_t, where the layer below theta_t lies (in panel 3,
+    and past theta_m in panel 2 where it reaches that far; graded, panel 2
+    costs nothing where it does not). The front row
+    covers the front zone [theta_t, theta_f]: panel 0 the layer above
+    theta_t, graded towards it; panel 1 graded towards theta_f by a sinh map
+    of strength `REVERSAL_MU_LADDER[k]` (`front[k + 1]`; `front[0]`: plain
+    Gauss-Legendre); panel 2, the front zone's layer at theta_f, by
+    `REVERSAL_FRONT_MU`; panel 3 1 - (1 - u)^2 at theta_f. A layer of width d
+    at a panel end in a panel 20 d wide takes 8 nodes to ~3e-7 of its own
+    integral under sinh strength 0.6 asinh(20) (plain Gauss-Legendre: 3e-5);
+    the strengths towards theta_f trade the stress law's branch point there
+    against the panel's far end (docs/model.md, "Skid reversal near a locked
+    wheel"). Whole (4, nodes) constants, chosen per state (as
+    `graded_front_rules`): rows built per state made `wheel_forces` 3x
+    slower, and one index into a table of rules 2.2x.
+
+    Returns a dict: `rear` ((2, 4, nodes): nodes, weights) and `front` ((1 +
+    len(REVERSAL_MU_LADDER), 2, 4, nodes)).
+    """
+    u, w = gauss_legendre(nodes)
+    plain = np.stack([u, w])
+    layer_end = np.stack(_sinh_towards_end(u, w, REVERSAL_LAYER_MU))
+    layer_start = np.stack([1.0 - layer_end[0][::-1], layer_end[1][::-1]])
+    paper, reversal = panel_rules(nodes, False), panel_rules(nodes, True)
+    at_rear = np.stack([reversal[0][0], reversal[1][0]])
+    at_front = np.stack([paper[2][3], paper[3][3]])
+    at_front_layer = np.stack(_sinh_towards_end(u, w, REVERSAL_FRONT_MU))
+
+    def side(*rows):
+        return np.stack(rows, axis=1)
+
+    inner = [plain] + [np.stack(_sinh_towards_end(u, w, mu)) for mu in REVERSAL_MU_LADDER]
+    return {
+        "rear": side(at_rear, plain, layer_end, layer_end),
+        "front": np.stack([side(layer_start, rule, at_front_layer, at_front) for rule in inner]),
+    }

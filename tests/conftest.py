@@ -14,7 +14,13 @@ classic loop emitters and LLVM at -O0. Measured from a cold cache on the
 the same 226 passes; one `operating_point` program compiles in 3.3 s
 instead of 9.5 s and runs 4.6x slower (158 against 34 ms), which the tests'
 small batches never feel. The arithmetic is the same IEEE operations on
-either path (results agree to ~1e-16 relative). The library and the
+either path (results agree to ~1e-16 relative), but only with LLVM's module
+in one piece (`--xla_cpu_parallel_codegen_split_count=1`): split for
+parallel code generation, the classic emitters at -O0 computed some contact
+programs wrongly, depending on the batch size (session 23: one state's F_x
+1e-7 of the load off at the reference grade in a batch of 256, right in
+batches of 1-16; session 22's kernel the same at 16; XLA's defaults, or -O1,
+right at every size). One piece compiled no slower on this CPU. The library and the
 command line never set these flags: `terrajax report` in `.ci/run` runs
 XLA's defaults end to end, and `TERRAJAX_TEST_XLA_DEFAULTS=1` runs the suite
 with them too.
@@ -40,7 +46,11 @@ CACHE_DIR = Path(
 ).resolve()
 
 #: XLA flags of the test processes and those they start (module docstring).
-TEST_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=0")
+TEST_XLA_FLAGS = (
+    "--xla_cpu_use_fusion_emitters=false",
+    "--xla_backend_optimization_level=0",
+    "--xla_cpu_parallel_codegen_split_count=1",
+)
 
 
 def with_test_xla_flags(flags: str = "") -> str:

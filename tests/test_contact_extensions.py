@@ -5,6 +5,8 @@ bulldozing, each against `tests/reference.py`, each default the paper model
 exactly, and each switch changing only what it should.
 """
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -12,6 +14,7 @@ import reference as ref
 import terrajax as tj
 from contact_cases import (
     DEFAULT_TOL,
+    FLOAT32_TOL,
     FORCES,
     PAPER_WHEEL,
     REFERENCE_TOL,
@@ -54,10 +57,25 @@ def _extended_cases(count=60, seed=1212):
 
 
 #: Measured limits with a skid reversal near a locked wheel (-1 < s < -0.9,
-#: skid_transition > 0): the shear layers at theta_f and on both sides of
-#: theta_t share the three front cuts (worst seen on 120 such random states:
-#: 1.0e-4 of the load at 8 nodes, 2.8e-9 at 24; 4.5e-6 at 12, 1.6e-10 at 32).
-REVERSAL_NEAR_LOCKED_TOL = {tj.DEFAULT_NODES: 2e-4, tj.REFERENCE_NODES: 5e-9}
+#: skid_transition > 0), where the shear layers at theta_f and on both sides of
+#: theta_t get panels of their own (`terrajax._reversal`): worst seen on 2400
+#: random such states with 1 + s log-uniform in [1e-8, 0.1] (scratch script of
+#: session 23, the states of `_near_locked_reversals`): 1.8e-6 of the load at 8
+#: nodes (8.5 % of the states beyond 1e-7), 5.9e-8 at 24 (26 % beyond 1e-10).
+#: Before these panels: 8.2e-4 and 1.4e-5.
+REVERSAL_NEAR_LOCKED_TOL = {tj.DEFAULT_NODES: 3e-6, tj.REFERENCE_NODES: 1e-7}
+
+
+def _near_locked_reversals(count, seed):
+    """Braking next to a locked wheel (1 + s log-uniform in [1e-8, 0.1]) with a
+    skid reversal (skid_transition in [0.05, 1]), h / r log-uniform in [0.003, 0.6]."""
+    rng = np.random.default_rng(seed)
+    soils, _, beta, radius, width = random_states(rng, count)
+    slip = -1.0 + np.exp(rng.uniform(np.log(1e-8), np.log(0.1), count))
+    for d in soils:
+        d["skid_transition"] = rng.uniform(0.05, 1.0)
+    sinkage = radius * np.exp(rng.uniform(np.log(0.003), np.log(0.6), count))
+    return soils, slip, beta, radius, width, sinkage
 
 
 @pytest.mark.parametrize("nodes", [tj.DEFAULT_NODES, tj.REFERENCE_NODES])
@@ -143,3 +161,71 @@ def test_front_bulldozing_is_hegedus_on_the_front_face():
     )
     for f in ("side_force", "normal_force", "torque"):
         np.testing.assert_array_equal(np.asarray(getattr(bull, f)), np.asarray(getattr(base, f)))
+
+
+@pytest.mark.parametrize("nodes", [tj.DEFAULT_NODES, tj.REFERENCE_NODES])
+def test_skid_reversal_near_a_locked_wheel_matches_reference(nodes):
+    """The boundary layers of width ~(1 + s) / k_x at theta_t and theta_f: the
+    default level's fixed front panels missed up to 8e-4 of the load here."""
+    soils, slip, beta, radius, width, sinkage = _near_locked_reversals(40, 2323)
+    theirs = reference_batch(ref.forces_at_sinkage, soils, radius, width, sinkage, slip, beta)
+    scale = np.max([np.abs(theirs[k]) for k in FORCES[:3]], axis=0)
+    wheel = tj.Wheel(radius=radius, width=width)
+    ours = tj.forces_at_sinkage(stack(soils), wheel, sinkage, slip, beta, nodes=nodes)
+    for k, e in scale_errors(ours, theirs, radius, scale).items():
+        assert e.max() <= REVERSAL_NEAR_LOCKED_TOL[nodes], (k, e.max(), int(np.argmax(e)))
+
+
+def test_skid_reversal_near_a_locked_wheel_float32():
+    """Float32 to FLOAT32_TOL against the reference at the same float32-rounded
+    inputs (1 + s below 6e-8 rounds to a locked wheel; worst seen on 400 such
+    states: 3.3e-5 of the load, session 24)."""
+    states = _near_locked_reversals(40, 2324)
+    soils, slip, beta, radius, width, sinkage = (
+        [{k: float(np.float32(v)) for k, v in d.items()} for d in x]
+        if i == 0
+        else np.asarray(x, np.float32)
+        for i, x in enumerate(states)
+    )
+    wide = [np.asarray(x, np.float64) for x in (radius, width, sinkage, slip, beta)]
+    theirs = reference_batch(ref.forces_at_sinkage, soils, *wide)
+    scale = np.max([np.abs(theirs[k]) for k in FORCES[:3]], axis=0)
+    soil = tj.Soil(**{k: np.asarray(v, np.float32) for k, v in stack(soils).as_dict().items()})
+    ours = tj.forces_at_sinkage(soil, tj.Wheel(radius=radius, width=width), sinkage, slip, beta)
+    assert ours.drawbar_pull.dtype == np.float32
+    for k, e in scale_errors(ours, theirs, wide[0], scale).items():
+        assert e.max() <= FLOAT32_TOL, (k, e.max(), int(np.argmax(e)))
+
+
+def test_skid_reversal_near_a_locked_wheel_slip_derivative():
+    """d(forces)/ds forward-mode against central differences of the reference
+    (step 1e-3 (1 + s)), at 1 + s from 1e-8 to 0.1, to 1e-3 of the largest
+    |dF/ds| of the state (worst seen on 60 such states: 3.0e-4; before the
+    near-locked panels, 0.8 at 8 nodes and 0.86 at 24, session 24). The panels
+    move with the slip but carry no gradient, so the derivative is the
+    integrand's; finite in both modes for the slip and skid_transition."""
+    soils, slip, beta, radius, width, sinkage = _near_locked_reversals(6, 77)
+    slip[:3] = -1.0 + np.array([1e-8, 3e-6, 1e-3])
+    wheel = tj.Wheel(radius=radius, width=width)
+
+    def forces(s, transition):
+        soil = stack(soils).replace(skid_transition=transition)
+        out = tj.forces_at_sinkage(soil, wheel, sinkage, s, beta)
+        return jnp.stack([getattr(out, k) for k in FORCES])
+
+    transition = jnp.asarray([d["skid_transition"] for d in soils])
+    ones = jnp.ones_like(transition)
+    _, ad = jax.jvp(lambda s: forces(s, transition), (jnp.asarray(slip),), (ones,))
+    step = 1e-3 * (1.0 + slip)
+    up, down = (
+        reference_batch(
+            ref.forces_at_sinkage, soils, radius, width, sinkage, slip + sign * step, beta
+        )
+        for sign in (1.0, -1.0)
+    )
+    fd = np.stack([(up[k] - down[k]) / (2 * step) for k in FORCES])
+    scale = np.max(np.abs(fd[:3]), axis=0)
+    np.testing.assert_allclose(np.asarray(ad) / scale, fd / scale, rtol=0, atol=1e-3)
+    rev = jax.jacrev(lambda s, t: forces(s, t).sum(axis=0), argnums=(0, 1))
+    for d in rev(jnp.asarray(slip), transition):
+        assert np.all(np.isfinite(np.asarray(d)))
