@@ -246,8 +246,13 @@ def _contact_integrals(
         # theta_m keeps its gradient (the stress law's equivalent angle moves with it).
         edges = (*inner, jnp.where(lend, jax.lax.stop_gradient(lend_rear[3]), theta_m))
 
-        # Per state: the reversal, graded-front or near-locked rules (`chosen_rules`).
-        u_r, w_r, u_f, w_f, crowded = chosen_rules(nodes, dtype, reversal, ratio, lend, level)
+        # Per state: the reversal, graded-front or near-locked rules (`chosen_rules`);
+        # a reversal's panel 1 ends c_t short of theta_f where it ends at theta_t.
+        ends_at_t = reversal & (cuts[..., 1] == c_t)
+        stretch = jnp.where(ends_at_t, cuts[..., 0] / jnp.where(ends_at_t, c_t, 1.0) - 1.0, 0.0)
+        u_r, w_r, u_f, w_f, crowded = chosen_rules(
+            nodes, dtype, reversal, ratio, stretch, lend, level
+        )
         # Panels as arc = theta_f - theta = start - width * S(u), and (rear
         # only) the stress law's offset theta_f - theta_e = (theta - theta_r)
         # (theta_f - theta_m) / (theta_m - theta_r) = eq_start + eq_width S(u).

@@ -11,12 +11,18 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ._rules import crowded_rear_rule, graded_front_rules, panel_rules, reversal_layer_rules
+from ._rules import (
+    crowded_rear_rule,
+    graded_front_rules,
+    panel_rules,
+    reversal_graded_rules,
+    reversal_layer_rules,
+)
 
 __all__ = ["chosen_rules"]
 
 
-def chosen_rules(nodes, dtype, reversal, ratio, lend, level):
+def chosen_rules(nodes, dtype, reversal, ratio, stretch, lend, level):
     """The rules of each state's rear and front panels.
 
     Args:
@@ -24,6 +30,8 @@ def chosen_rules(nodes, dtype, reversal, ratio, lend, level):
         dtype: the states' floating dtype.
         reversal: states whose theta_t is a cut (a skid reversal).
         ratio: the front cuts' geometric ratio (-).
+        stretch: a reversal's front panel 1 width over its distance to
+            theta_f where it ends at theta_t, else 0 (-).
         lend: near-locked reversal states (`terrajax._reversal`).
         level: their front rule (`reversal_layer_rules`' `front[level]`).
 
@@ -50,6 +58,10 @@ def chosen_rules(nodes, dtype, reversal, ratio, lend, level):
     # power 1 - (1 - u)^2 of sessions 20-21 above 7 up to 2e-7.
     for start, graded_u, graded_w in graded_front_rules(nodes):
         graded = (ratio > start) & ~reversal
+        u_f, w_f = choose(graded, graded_u, u_f), choose(graded, graded_w, w_f)
+    # A reversal's panel that ends at theta_t, graded by its stretch.
+    for start, graded_u, graded_w in reversal_graded_rules(nodes):
+        graded = stretch + 1.0 > start
         u_f, w_f = choose(graded, graded_u, u_f), choose(graded, graded_w, w_f)
     # A near-locked reversal's own rules, the front's by level.
     lent = reversal_layer_rules(nodes)

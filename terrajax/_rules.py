@@ -25,6 +25,9 @@ __all__ = [
     "FRONT_GRADING",
     "FRONT_LADDER",
     "MAX_FRONT_RATIO",
+    "reversal_graded_rules",
+    "REVERSAL_GRADED_NODES",
+    "REVERSAL_MAX_STRETCH",
     "reversal_layer_rules",
     "REVERSAL_LAYER_WIDTHS",
     "REVERSAL_FRONT_LAYER_WIDTHS",
@@ -116,7 +119,9 @@ FRONT_LADDER = 1.3
 MAX_FRONT_RATIO = 100.0
 
 
-def graded_front_rules(nodes: int) -> list[tuple[float, np.ndarray, np.ndarray]]:
+def graded_front_rules(
+    nodes: int, max_ratio: float = MAX_FRONT_RATIO
+) -> list[tuple[float, np.ndarray, np.ndarray]]:
     """The front rules of states whose front cuts are far apart (float64 NumPy).
 
     An inner front panel R times wider than its distance e to theta_f, where
@@ -130,6 +135,9 @@ def graded_front_rules(nodes: int) -> list[tuple[float, np.ndarray, np.ndarray]]
     keeps the panel's far end fine enough (0.6 and 0.9 were worse). mu is
     rounded to a ladder of factor `FRONT_LADDER` (1.5 was worse), so the
     rules are constants selected per state.
+
+    `max_ratio`: the ratio where the ladder ends (its last rule serves every
+    state beyond).
 
     Returns a list of (ratio, nodes, weights), ascending in ratio: a state
     whose geometric ratio exceeds `ratio` takes that rule (the last such);
@@ -152,7 +160,7 @@ def graded_front_rules(nodes: int) -> list[tuple[float, np.ndarray, np.ndarray]]
         start = 1.0 + np.sinh(mu / np.sqrt(FRONT_LADDER) / FRONT_GRADING)
         if level == 0:
             start = GRADED_FRONT_RATIO
-        if start >= MAX_FRONT_RATIO:
+        if start >= max_ratio:
             return rules
         graded = (1.0 - np.sinh(mu * v) / np.sinh(mu), w * mu * np.cosh(mu * v) / np.sinh(mu))
         node_u, node_w = (
@@ -161,6 +169,44 @@ def graded_front_rules(nodes: int) -> list[tuple[float, np.ndarray, np.ndarray]]
         )
         rules.append((float(start), node_u, node_w))
         level += 1
+
+
+#: Above this many nodes a skid reversal's front panel that ends at theta_t,
+#: c_t short of theta_f where the stress is singular, is graded as
+#: `graded_front_rules` grades a plain front, by its width over c_t (its
+#: stretch), up to a stretch of `REVERSAL_MAX_STRETCH` (beyond, the reversal
+#: rule again). Session 24, 1600 random braking states with a reversal (s in
+#: [-0.9, 0], [-1, 1], [-0.5, 0], [-0.01, 0]): at 24 nodes 78 beyond 1e-10 of
+#: the load before, 1 after. At 8 nodes the same (capped at 1e3) took 67
+#: beyond 1e-7 to 40 but made `tj.wheel_forces` 4-10 % slower on every state
+#: (its ladder's selections), so the default level keeps the reversal rule.
+REVERSAL_GRADED_NODES = 12
+REVERSAL_MAX_STRETCH = 1e6
+
+
+def reversal_graded_rules(nodes: int) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    """The front rules of skid-reversal states whose panel 1 ends at theta_t
+    and is stretched (float64 NumPy; none at `REVERSAL_GRADED_NODES` nodes or
+    fewer).
+
+    As `graded_front_rules` (the same ladder, in stretch + 1), but only front
+    panel 1 graded towards theta_t; panels 0, 2 and 3 keep the reversal rule
+    of `panel_rules` (panel 2 starts at theta_t, where the front zone's
+    shear layer lies, and grading panel 0 as well lost accuracy on other
+    states). Returns a list of (stretch + 1, nodes, weights), ascending; its
+    last entry, at `REVERSAL_MAX_STRETCH`, is the reversal rule itself:
+    there theta_t is all but theta_f, and the reversal rule's clustering at
+    the panel's end, which a capped sinh map lacks, suits the singularity.
+    """
+    if nodes <= REVERSAL_GRADED_NODES:
+        return []
+    reversal_u, reversal_w = panel_rules(nodes, True)[2:]
+    rules = []
+    for start, graded_u, graded_w in graded_front_rules(nodes, REVERSAL_MAX_STRETCH):
+        node_u, node_w = reversal_u.copy(), reversal_w.copy()
+        node_u[1], node_w[1] = graded_u[1], graded_w[1]
+        rules.append((start, node_u, node_w))
+    return rules + [(REVERSAL_MAX_STRETCH + 1.0, reversal_u, reversal_w)]
 
 
 #: A near-locked skid reversal's layer panels span this many e-folding widths

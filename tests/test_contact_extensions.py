@@ -66,12 +66,21 @@ def _extended_cases(count=60, seed=1212):
 REVERSAL_NEAR_LOCKED_TOL = {tj.DEFAULT_NODES: 3e-6, tj.REFERENCE_NODES: 1e-7}
 
 
-def _near_locked_reversals(count, seed):
-    """Braking next to a locked wheel (1 + s log-uniform in [1e-8, 0.1]) with a
-    skid reversal (skid_transition in [0.05, 1]), h / r log-uniform in [0.003, 0.6]."""
+#: Light braking with a skid reversal (-0.9 < s < 0), where theta_t can lie
+#: close to theta_f: worst seen on 1600 such states (s in [-0.9, 0], [-1, 1],
+#: [-0.5, 0], [-0.01, 0]; session 24): 2.2e-6 of the load at 8 nodes (67
+#: beyond 1e-7), 2.0e-9 at 24 (1 beyond 1e-10; 78 before front panel 1 was
+#: graded there, `terrajax._rules.reversal_graded_rules`).
+REVERSAL_LIGHT_BRAKING_TOL = {tj.DEFAULT_NODES: 3e-6, tj.REFERENCE_NODES: 1e-10}
+
+
+def _near_locked_reversals(count, seed, near=(1e-8, 0.1)):
+    """Braking with a skid reversal (skid_transition in [0.05, 1]), 1 + s
+    log-uniform in `near` (next to a locked wheel by default), h / r
+    log-uniform in [0.003, 0.6]."""
     rng = np.random.default_rng(seed)
     soils, _, beta, radius, width = random_states(rng, count)
-    slip = -1.0 + np.exp(rng.uniform(np.log(1e-8), np.log(0.1), count))
+    slip = -1.0 + np.exp(rng.uniform(*np.log(near), count))
     for d in soils:
         d["skid_transition"] = rng.uniform(0.05, 1.0)
     sinkage = radius * np.exp(rng.uniform(np.log(0.003), np.log(0.6), count))
@@ -229,3 +238,17 @@ def test_skid_reversal_near_a_locked_wheel_slip_derivative():
     rev = jax.jacrev(lambda s, t: forces(s, t).sum(axis=0), argnums=(0, 1))
     for d in rev(jnp.asarray(slip), transition):
         assert np.all(np.isfinite(np.asarray(d)))
+
+
+@pytest.mark.parametrize("nodes", [tj.DEFAULT_NODES, tj.REFERENCE_NODES])
+def test_skid_reversal_at_light_braking_matches_reference(nodes):
+    """-0.03 < s < 0: theta_t within ~1e-3 t of theta_f, where the stress is
+    singular, ends a front panel many times wider than c_t (before its
+    grading, 70 of 400 such states beyond 1e-10 at the reference grade)."""
+    soils, slip, beta, radius, width, sinkage = _near_locked_reversals(40, 2325, near=(0.97, 1.0))
+    theirs = reference_batch(ref.forces_at_sinkage, soils, radius, width, sinkage, slip, beta)
+    scale = np.max([np.abs(theirs[k]) for k in FORCES[:3]], axis=0)
+    wheel = tj.Wheel(radius=radius, width=width)
+    ours = tj.forces_at_sinkage(stack(soils), wheel, sinkage, slip, beta, nodes=nodes)
+    for k, e in scale_errors(ours, theirs, radius, scale).items():
+        assert e.max() <= REVERSAL_LIGHT_BRAKING_TOL[nodes], (k, e.max(), int(np.argmax(e)))
