@@ -242,7 +242,9 @@ def _contact_integrals(
         )
         split = split_rear_panel(theta_r, rear_cuts, theta_m, first_is_root, very_limit)
         inner = [jnp.where(lend, a, b) for a, b in zip(lend_rear, split)]
-        *inner, level = materialized(*inner, level)
+        # The lent front offsets too, once per state rather than in the node loops.
+        *inner, level, lend = materialized(*inner, level, lend)
+        lend_front = materialized(*lend_front)
         # theta_m keeps its gradient (the stress law's equivalent angle moves with it).
         edges = (*inner, jnp.where(lend, jax.lax.stop_gradient(lend_rear[3]), theta_m))
 
@@ -265,9 +267,12 @@ def _contact_integrals(
         above_m = col(lend) & (rear[..., :-1, :] >= col(theta_m))
         eq_start = jnp.where(above_m, start_r, eq_start)
         eq_width = jnp.where(above_m, -width_r, eq_width)
-        front = jnp.concatenate([col(span), cuts[..., None], jnp.zeros_like(col(span))], axis=-2)
-        lent_front = jnp.stack(jnp.broadcast_arrays(*lend_front, jnp.zeros_like(c_t)), -1)
-        front = jnp.where(col(lend), jax.lax.stop_gradient(lent_front)[..., None], front)
+        # The front row's edges as offsets from theta_f, a lent state's chosen per
+        # state before they are stacked: a select on the stacked (state, edge)
+        # array ran per node, 1.2x `tj.wheel_forces` (session 24, AVX2).
+        front = [span, *(cuts[..., i] for i in range(3))]
+        front = [jnp.where(lend, jax.lax.stop_gradient(a), b) for a, b in zip(lend_front, front)]
+        front = jnp.stack(jnp.broadcast_arrays(*front, jnp.zeros_like(span)), -1)[..., None]
         start_f, width_f = front[..., :-1, :], front[..., :-1, :] - front[..., 1:, :]
 
     sf, cf, rn = col(sin_f), col(cos_f), col(r)
