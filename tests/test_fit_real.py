@@ -86,16 +86,14 @@ def test_the_fit_keeps_the_best_final_cost_not_the_best_screened_start():
         assert final.cost == pytest.approx(best.final_costs[i], rel=1e-7), i
 
 
-def test_cmu_grouser_default_fit_is_finite():
-    """Issue 14 #8 reproduction: the shipped grouser log with default arguments (but 4
-    starts, laid out by the default plan's Halton design)."""
+def _grouser_fit(**overrides):
+    """The shipped grouser log's fit with default arguments but 4 starts (laid out by
+    the default plan's Halton design) and `overrides`: the default free set (skid
+    fields and lam_s: this log brakes and has grousers)."""
     with pytest.warns(fitting.DomainWarning, match="27 of 189 rows left out"):
         log = fitting.load_log(fitting.builtin_log("cmu_k10mini/grouser"))
-    # The default free set (skid fields and lam_s: this log brakes and has
-    # grousers), from 4 starts rather than its default 128 (test time; the
-    # default is exercised by the slow real-data figures).
     with pytest.warns(fitting.IdentifiabilityWarning):
-        res = fitting.fit_soil(log, starts=4)
+        res = fitting.fit_soil(log, starts=4, **overrides)
     print(res.summary())
     assert np.isfinite(res.cost) and np.isfinite(res.reduced_chi2)
     assert np.isfinite(res.start_costs).all()
@@ -105,6 +103,15 @@ def test_cmu_grouser_default_fit_is_finite():
     assert res.converged == (res.status == tj.RESULTS.successful)
     # the fit is better than the start: every start's screened cost is above the final one
     assert res.cost <= res.start_costs.min()
+    return log, res
+
+
+def test_cmu_grouser_default_fit_is_finite():
+    """Issue 14 #8 reproduction, in the default suite: the first 20 iterations of each
+    start (4, not the default 128) stay finite. To convergence (126 iterations,
+    25 s under the suite's -O0) in the slow test below."""
+    log, res = _grouser_fit(max_iter=20)
+    assert res.iterations <= 4 * 20
     # Rows kept by load_log(out_of_domain="keep") are left out by fit_soil, by line.
     raw = fitting.load_log(fitting.builtin_log("cmu_k10mini/grouser"), out_of_domain="keep")
     with pytest.warns(fitting.DomainWarning, match=r"27 of 189 rows .* lines 164, 165"):
@@ -114,6 +121,14 @@ def test_cmu_grouser_default_fit_is_finite():
     assert "27 rows outside the model's domain left out" in short.message
     with pytest.raises(ValueError, match="outside the model's domain"):
         fitting.fit_soil(raw, out_of_domain="error")
+
+
+@pytest.mark.slow  # ~25-30 s on 2 cores: 126 Levenberg-Marquardt iterations
+def test_cmu_grouser_default_fit_converges():
+    """Issue 14 #8 to the end: the same fit with the default iteration limit converges
+    with finite values (ky1 and n1_skid run to their lower bound 0 on the way)."""
+    _, res = _grouser_fit()
+    assert res.converged and res.status == tj.RESULTS.successful
 
 
 @pytest.mark.slow  # 7 real-data fits, ~1-2 min on 2 cores
