@@ -193,6 +193,55 @@ def _census(jaxpr, trips, mult: float = 1.0, counts=None) -> Counter:
     return counts
 
 
+#: The quadrature passes of `wheel_forces`, as `contact_integrals` options, with
+#: their panels per state (the coarse F_z: one rear, one front; else 4 + 4).
+PASSES = {
+    "one coarse F_z": ({"normal_only": True, "coarse": True}, 2),
+    "the fine F_z": ({"normal_only": True}, 8),
+    "the four forces": ({}, 8),
+}
+
+
+def pass_census(nodes=(6, 8)) -> dict:
+    """Elements per state of each quadrature pass, split into per node and per state.
+
+    Each pass is counted at two node counts per panel of the default level (the
+    rules are the same kind at both); the difference gives the elements of one
+    quadrature node (per panel), the rest those computed once per state
+    (angles, cuts, rules). One state, float64, driving at s = 0.3, beta = 0.2.
+
+    Returns:
+        {pass: {"per_node": Counter, "per_state": Counter, "total": Counter}}, the
+        total at the larger node count.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    import terrajax as tj
+
+    soil, wheel = tj.soils.get("ishigami2006-regolith"), tj.Wheel(0.09, 0.11)
+    low, high = nodes
+    out = {}
+    with jax.enable_x64(True):
+        state = [jnp.asarray(v) for v in (0.01, 0.3, 0.2)]
+        for name, (options, panels) in PASSES.items():
+            counts = {}
+            for k in nodes:
+                jaxpr = jax.make_jaxpr(
+                    lambda h, s, b, k=k: tj.kernels.contact_integrals(
+                        soil, wheel, h, s, b, tj.EARTH, nodes=k, **options
+                    )
+                )(*state)
+                counts[k] = _census(jaxpr.jaxpr, iter(()))
+            keys = set(counts[low]) | set(counts[high])
+            per_node = Counter(
+                {p: (counts[high][p] - counts[low][p]) / ((high - low) * panels) for p in keys}
+            )
+            per_state = Counter({p: counts[high][p] - per_node[p] * high * panels for p in keys})
+            out[name] = {"per_node": per_node, "per_state": per_state, "total": counts[high]}
+    return out
+
+
 def _phases(n: int, repeats: int, budget_s: float) -> dict:
     """ns/state of the kernel's pieces, float64, timed interleaved on n states.
 
@@ -329,6 +378,27 @@ def run(quick: bool = False, budget_s: float = 60.0) -> dict:
         [
             [k, f"{v['ns_per_state'] / 1e3:.1f}", f"{v['rel_iqr'] * 100:.0f}%", v["n"]]
             for k, v in res["phases_float64"].items()
+        ],
+    )
+    passes = pass_census()
+    res["pass_census"] = {
+        k: {part: dict(v[part]) for part in ("per_node", "per_state", "total")}
+        for k, v in passes.items()
+    }
+    print_table(
+        "elements per state of each quadrature pass (float64, default level's rules; "
+        "a node is one point of one panel)",
+        ["pass", "panels", "per node", "selects/node", "per state", "total at 8 nodes"],
+        [
+            [
+                k,
+                PASSES[k][1],
+                f"{sum(v['per_node'].values()):.0f}",
+                f"{v['per_node'].get('select_n', 0):.0f}",
+                f"{sum(v['per_state'].values()):.0f}",
+                f"{sum(v['total'].values()):.0f}",
+            ]
+            for k, v in passes.items()
         ],
     )
     for dt in ("float64", "float32"):

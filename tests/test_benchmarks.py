@@ -117,3 +117,25 @@ def test_op_census_counts_the_kernel_work():
     # per state (angles, moduli), far below one call per node.
     c3 = census(3, 3)
     assert c3["sin"] + c3["cos"] + c3["log"] < 8 * nodes
+
+
+def test_pass_census_splits_nodes_from_states():
+    """Per quadrature node, each F_z pass takes two exponentials (the stress law, the
+    Janosi factor of j_x), the four-force pass three (and j_y's); no sin, cos or log
+    is left per node; the one division per node is the four-force pass's shared
+    Janosi factor (`terrajax._laws.shear_factor`, divided by its sign on purpose);
+    and the split adds back up to the counted total."""
+    from benchmarks.bench_profile import PASSES, pass_census
+
+    passes = pass_census((6, 8))
+    for name, n_exp, n_div in (
+        ("one coarse F_z", 2, 0),
+        ("the fine F_z", 2, 0),
+        ("the four forces", 3, 1),
+    ):
+        per_node, per_state = passes[name]["per_node"], passes[name]["per_state"]
+        assert per_node["exp"] + per_node["fast_exp"] == n_exp, name
+        assert per_node["sin"] + per_node["cos"] + per_node["log"] == 0, name
+        assert per_node["div"] == n_div, name
+        total = sum(per_state.values()) + sum(per_node.values()) * 8 * PASSES[name][1]
+        assert total == sum(passes[name]["total"].values()), name
