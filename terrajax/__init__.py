@@ -35,7 +35,7 @@ from ._results import RESULTS as RESULTS
 from ._blocks import CHUNK_STATES as CHUNK_STATES
 from ._sinkage import residual_tolerance as residual_tolerance
 from ._sinkage import solve_sinkage as solve_sinkage
-from ._sinkage import wheel_forces as wheel_forces
+from ._wheel_forces import wheel_forces as wheel_forces
 from ._sweep import Sweep as Sweep
 from ._sweep import sweep as sweep
 from ._distributed import distributed_initialize as distributed_initialize

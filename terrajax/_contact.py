@@ -125,12 +125,13 @@ def _contact_integrals(
             not over each part apart. The same sums in another order (equal to
             rounding); their tangents are faster this way, so `wheel_forces`'
             derivative rule passes True.
-        coarse: F_z alone (with `normal_only`) on two panels, [theta_r,
-            theta_m] and [theta_m, theta_f], with the graded rules of the
-            singular ends and not the skid reversal's (static): the sinkage
-            solve's first phase. At neither level's accuracy: 8e-7 relative
-            on the benchmark's states, up to 1.3e-2 on the contract's
-            envelope (near-locked wheels, thin shear layers).
+        coarse: integrate on two panels, [theta_r, theta_m] and [theta_m,
+            theta_f], with the graded rules of the singular ends and not the
+            skid reversal's (static): the sinkage solve's first phase, whose
+            four forces give the slopes the solve moves the fine forces along
+            (`terrajax._wheel_forces`). At neither level's accuracy: F_z 8e-7
+            relative on the benchmark's states, up to 1.3e-2 on the
+            contract's envelope (near-locked wheels, thin shear layers).
 
     Returns:
         dict with normal_force, and unless `normal_only` also drawbar_pull,
@@ -185,8 +186,6 @@ def _contact_integrals(
 
     paper_rule = panel_rules(nodes, False)
     if coarse:  # one panel per region, graded at its singular end; no cuts
-        if not normal_only:
-            raise ValueError("coarse=True integrates F_z alone: pass normal_only=True")
         start_r, width_r = col(theta_f - theta_r), col(theta_m - theta_r)
         eq_start, eq_width = jnp.zeros_like(start_r), col(span)
         start_f = width_f = col(span)
@@ -302,7 +301,7 @@ def _contact_integrals(
     # polynomial had the stress law recomputed in each, and its inlined copies
     # made the report's compilations 3.5 s longer (cold 34.1 against 30.6 s)
     # for 2 % more speed.
-    exp = (lambda v: fast_exp(v, grade)) if normal_only else jnp.exp
+    exp = (lambda v: fast_exp(v, grade)) if normal_only or coarse else jnp.exp
 
     def stress(sin_d, vers):
         """sigma where theta_f - theta_e has sine `sin_d` and versine `vers`."""

@@ -25,7 +25,7 @@ from ._limits import LIMITS, max_slope, max_slope_climbing_jit
 from ._operating_point import unchecked_operating_point
 from ._params import Soil, Wheel
 from ._rover import Rover
-from ._sinkage import wheel_forces_jit
+from ._wheel_forces import wheel_forces_jit
 from ._slope_result import combine_limits
 
 __all__ = [

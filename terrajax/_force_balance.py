@@ -27,7 +27,7 @@ from ._contact import DEFAULT_NODES
 from ._forces import WheelForces
 from ._results import RESULTS
 from ._rover import Rover, wheel_loads
-from ._sinkage import unchecked_wheel_forces as _wheel_forces
+from ._wheel_forces import unchecked_wheel_forces as _wheel_forces
 from ._solvers import worst_status
 
 __all__ = [

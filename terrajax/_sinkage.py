@@ -21,7 +21,11 @@ iteration (values only) in two phases:
    is trusted from |r| <= 0.02 trusted^2 / `COARSE_SLOPE_ERROR` = 2e-6 where
    that slope was measured by the coarse phase's last step; otherwise, and
    after an untrusted step, the secant of the fine evaluations takes over.
-   Usually one evaluation.
+   Usually one evaluation. `solve_sinkage` and the reference grade run it
+   on the fine F_z (`fine_root`); `wheel_forces` at the default level runs
+   the same steps on evaluations of all four forces, and moves them to the
+   root (`terrajax._wheel_forces`; the coarse phase then carries its four
+   forces, `coarse_root(..., with_forces=True)`).
 
 A secant step from residuals r_prev, r leaves ~C |r_prev r| with C ~ 0.02
 measured, so a phase stops after applying one from |r_prev r| <=
@@ -60,32 +64,37 @@ References:
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import jax
-from jax.ad_checkpoint import checkpoint_name
 import jax.numpy as jnp
 import numpy as np
 
-from ._blocks import CHUNK_STATES, SINKAGE_NAME, map_over_blocks
-from ._buckets import BUCKET_STATES, run_bucketed
 from ._contact import DEFAULT_NODES, REFERENCE_NODES, contact_integrals
 from ._laws import stress_exponent
-from ._forces import WheelForces, empty_forces
-from ._jit import jit
-from ._params import Soil, Wheel, is_concrete
+from ._params import Soil, Wheel
 from ._results import RESULTS
-from ._root_forces import forces_at_root
 from ._solvers import implicit_root, quadrature_tolerance, safeguarded_secant
-from ._validation import as_state_arrays, check_domain, field_shapes, state_is_valid, validate_state
 
 __all__ = [
-    "wheel_forces",
-    "unchecked_wheel_forces",
-    "wheel_forces_jit",
     "solve_sinkage",
     "residual_tolerance",
+    "trusted_residual",
+    "CoarseRoot",
+    "FORCE_KEYS",
+    "RATIO_KEYS",
+    "solve_params",
+    "coarse_root",
+    "fine_root",
+    "attach_implicit_derivative",
+    "COARSE_SLOPE_ERROR",
+    "MAX_STEPS",
 ]
 
+#: The force integrals the coarse phase can carry (`coarse_root(with_forces=True)`).
+FORCE_KEYS = ("drawbar_pull", "side_force", "normal_force", "torque")
+#: The forces whose ratios to F_z the coarse phase gives slopes of.
+RATIO_KEYS = ("drawbar_pull", "side_force", "torque")
 #: Deepest sinkage the solve may use, as a fraction of the radius.
 MAX_SINKAGE_RATIO = 1.0 - 1e-6
 #: Shallowest: the bracket's lower end (F_z is below any load there).
@@ -158,13 +167,14 @@ def _closed_form_start(soil, wheel, load, slip):
     return jnp.clip(h0, 1e-9 * r, 0.9 * r)
 
 
-def _log_residual(params, quad_nodes, coarse=False):
-    """y -> log F_z(e^y) - log W at the parameters `params` (elementwise)."""
+def _log_residual(params, quad_nodes, coarse=False, with_forces=False):
+    """y -> log F_z(e^y) - log W at the parameters `params` (elementwise); with
+    `with_forces`, y -> (that, the four force integrals)."""
     soil, wheel, log_load, slip, slip_angle, gravity = params
     tiny = jnp.finfo(jnp.result_type(log_load, wheel.radius, soil.n)).tiny
 
     def residual(y):
-        fz = contact_integrals(
+        out = contact_integrals(
             soil,
             wheel,
             jnp.exp(y),
@@ -172,19 +182,65 @@ def _log_residual(params, quad_nodes, coarse=False):
             slip_angle,
             gravity,
             nodes=quad_nodes,
-            normal_only=True,
+            normal_only=not with_forces,
+            # One row of nodes per state: XLA then fuses the four sums (1.7x faster).
+            concatenate_panels=with_forces,
             coarse=coarse,
-        )["normal_force"]
-        return jnp.log(jnp.maximum(fz, tiny)) - log_load
+        )
+        r = jnp.log(jnp.maximum(out["normal_force"], tiny)) - log_load
+        if not with_forces:
+            return r
+        return r, {k: jnp.broadcast_to(out[k], jnp.shape(r)) for k in FORCE_KEYS}
 
     return residual
 
 
-def _sinkage_root(soil, wheel, load, slip, slip_angle, gravity, nodes):
-    """(log h, status, steps) of the solve, without derivatives (stop_gradient)."""
-    dtype = jnp.result_type(load, slip, slip_angle, wheel.radius, soil.n)
-    params = jax.lax.stop_gradient((soil, wheel, jnp.log(load), slip, slip_angle, gravity))
-    soil, wheel, _, slip, _, _ = params
+class CoarseRoot(NamedTuple):
+    """The sinkage solve's first phase, per state (module docstring).
+
+    Attributes:
+        y: log h at the coarse F_z's root.
+        slope: The last secant slope of log F_z in log h, where `measured`.
+        measured: Whether that slope was measured by the last step.
+        model_slope: n + 1/2, the start's slope.
+        lo, hi: The bounds of log h.
+        ratio_slopes: With `coarse_root(..., with_forces=True)`, d(F/F_z)/dlog h
+            of each of `RATIO_KEYS` on the coarse quadrature: the secant of the
+            last two evaluations (NaN before a second one, or where F_z <= 0).
+            Ratios, because F/F_z varies slowly where F itself grows like
+            F_z ~ h^(n + 1/2): a secant of F across the coarse phase's last
+            step (~0.1 in log h) is the slope of the step's middle, up to 10 %
+            off at its end (snow); of F/F_z, 5 % there.
+        slopes_at: Where those secants are exact to second order: the middle
+            of the two evaluations, log h.
+    """
+
+    y: jax.Array
+    slope: jax.Array
+    measured: jax.Array
+    model_slope: jax.Array
+    lo: jax.Array
+    hi: jax.Array
+    ratio_slopes: dict | None = None
+    slopes_at: jax.Array | None = None
+
+
+def solve_params(soil, wheel, load, slip, slip_angle, gravity):
+    """The solve's parameters (soil, wheel, log W, s, beta, g), without gradient."""
+    return jax.lax.stop_gradient((soil, wheel, jnp.log(load), slip, slip_angle, gravity))
+
+
+def coarse_root(params, load, with_forces: bool = False) -> CoarseRoot:
+    """The coarse F_z's root from the closed-form start.
+
+    Args:
+        params: `solve_params`' tuple.
+        load: W, N (the start's; no gradient).
+        with_forces: evaluate all four forces on the coarse panels and return
+            their slopes (static).
+    """
+    soil, wheel, log_load, slip, slip_angle, _ = params
+    dtype = jnp.result_type(log_load, slip, slip_angle, wheel.radius, soil.n)
     y_max = jnp.log(MAX_SINKAGE_RATIO * wheel.radius)
     y_min = jnp.log(MIN_SINKAGE_RATIO * wheel.radius)
     shape = jnp.broadcast_shapes(*(jnp.shape(x) for x in jax.tree_util.tree_leaves(params)))
@@ -193,11 +249,9 @@ def _sinkage_root(soil, wheel, load, slip, slip_angle, gravity, nodes):
     y_lo, y_hi = y_min.astype(dtype), y_max.astype(dtype)
     exponent = soil.n + soil.n1 * jnp.abs(slip)
     slope = jnp.broadcast_to(exponent + 0.5, shape).astype(dtype)
-    trusted = trusted_residual(dtype, nodes)
-    # The coarse quadrature's root, then the fine one's from there, with the
-    # coarse solve's last slope (module docstring).
-    y_c, _, _, _, slope_c, measured = safeguarded_secant(
-        _log_residual(params, DEFAULT_NODES, coarse=True),
+    aux_like = {k: jnp.zeros_like(y0) for k in FORCE_KEYS} if with_forces else None
+    y_c, _, _, _, slope_c, measured, *pairs = safeguarded_secant(
+        _log_residual(params, DEFAULT_NODES, coarse=True, with_forces=with_forces),
         y0,
         slope,
         y_lo,
@@ -205,17 +259,39 @@ def _sinkage_root(soil, wheel, load, slip, slip_angle, gravity, nodes):
         COARSE_TRUSTED,
         MAX_STEPS,
         return_slope=True,
+        aux_like=aux_like,
     )
+    ratio_slopes = slopes_at = None
+    if with_forces:
+        y_a, f_a, y_b, f_b = pairs
+        usable = (y_b != y_a) & (f_a["normal_force"] > 0) & (f_b["normal_force"] > 0)
+        step = jnp.where(usable, y_b - y_a, 1.0)
+
+        def ratio(f, k):
+            return f[k] / jnp.where(usable, f["normal_force"], 1.0)
+
+        ratio_slopes = {
+            k: jnp.where(usable, (ratio(f_b, k) - ratio(f_a, k)) / step, jnp.nan)
+            for k in RATIO_KEYS
+        }
+        slopes_at = 0.5 * (y_a + y_b)
+    return CoarseRoot(y_c, slope_c, measured, slope, y_lo, y_hi, ratio_slopes, slopes_at)
+
+
+def fine_root(params, coarse: CoarseRoot, nodes):
+    """(log h, status, steps) of the fine phase from the coarse root (module docstring)."""
+    dtype = jnp.result_type(coarse.y)
+    trusted = trusted_residual(dtype, nodes)
     # A secant step on a slope of relative error e leaves ~e |r|: trusted from
     # e |r| <= 0.02 trusted^2 (the margin of `trusted_residual`), where the
     # coarse solve's last step measured its slope.
-    first_trusted = jnp.where(measured, 0.02 * trusted * trusted / COARSE_SLOPE_ERROR, 0.0)
+    first_trusted = jnp.where(coarse.measured, 0.02 * trusted * trusted / COARSE_SLOPE_ERROR, 0.0)
     y_star, converged, pinned, steps = safeguarded_secant(
         _log_residual(params, nodes),
-        y_c,
-        jnp.where(measured, slope_c, slope),
-        y_lo,
-        y_hi,
+        coarse.y,
+        jnp.where(coarse.measured, coarse.slope, coarse.model_slope),
+        coarse.lo,
+        coarse.hi,
         trusted,
         MAX_STEPS,
         first_trusted,
@@ -226,6 +302,16 @@ def _sinkage_root(soil, wheel, load, slip, slip_angle, gravity, nodes):
         jnp.where(converged, RESULTS.successful, RESULTS.max_steps_reached),
     )
     return y_star, status.astype(jnp.int32), steps
+
+
+def attach_implicit_derivative(y_star, soil, wheel, load, slip, slip_angle, gravity, nodes):
+    """h = exp(y_star) with the implicit derivative of F_z(h) = W (`implicit_root`)."""
+    # The residual is traced only when a derivative is taken (`implicit_root`;
+    # `jax.lax.custom_root` traced it and its linearisation on every call:
+    # ~40 % of tracing `wheel_forces`). One state, one sinkage: elementwise.
+    params = (soil, wheel, jnp.log(load), slip, slip_angle, gravity)
+    y = implicit_root(lambda y, p, _: _log_residual(p, nodes)(y), y_star, params, elementwise=True)
+    return jnp.exp(y)
 
 
 def solve_sinkage(
@@ -248,136 +334,7 @@ def solve_sinkage(
         solve failed, else `successful` pending the residual check that
         `wheel_forces` makes with the final forces.
     """
-    y_star, status, steps = _sinkage_root(soil, wheel, load, slip, slip_angle, gravity, nodes)
-
-    # The residual is traced only when a derivative is taken (`implicit_root`;
-    # `jax.lax.custom_root` traced it and its linearisation on every call:
-    # ~40 % of tracing `wheel_forces`). One state, one sinkage: elementwise.
-    params = (soil, wheel, jnp.log(load), slip, slip_angle, gravity)
-    y = implicit_root(lambda y, p, _: _log_residual(p, nodes)(y), y_star, params, elementwise=True)
-    return jnp.exp(y), status, steps
-
-
-def _wheel_forces_block(args, nodes):
-    soil, wheel, load, slip, slip_angle, gravity = args
-    valid = state_is_valid(soil, wheel, slip, slip_angle, gravity) & (load > 0) & jnp.isfinite(load)
-    safe_load = jnp.where(valid, load, 1.0)
-    h, status, steps = solve_sinkage(soil, wheel, safe_load, slip, slip_angle, gravity, nodes=nodes)
-    h = checkpoint_name(h, SINKAGE_NAME)
-    out, h = forces_at_root(nodes, soil, wheel, safe_load, slip, slip_angle, gravity, h)
-    # The contract of `successful`, checked on the residual at the returned h.
-    rtol = residual_tolerance(jnp.result_type(h), nodes)
-    meets = jnp.abs(out["normal_force"] - safe_load) <= rtol * safe_load
-    status = jnp.where((status == RESULTS.successful) & ~meets, RESULTS.max_steps_reached, status)
-    out = {k: jnp.where(valid, v, jnp.nan) for k, v in out.items()}
-    status = jnp.where(valid, status, RESULTS.invalid_input).astype(jnp.int32)
-    shape = jnp.shape(status)
-    return WheelForces(
-        sinkage=jnp.where(valid, h, jnp.nan),
-        status=status,
-        num_steps=jnp.broadcast_to(steps, shape),
-        **{k: jnp.broadcast_to(v, shape) for k, v in out.items()},
-    )
-
-
-#: Traced once per block signature (its jaxpr and JAX's cached transforms of it
-#: are shared by every caller: solves, gradients, rover balances).
-_wheel_forces_block_jit = jax.jit(_wheel_forces_block, static_argnums=1)
-
-
-def unchecked_wheel_forces(
-    soil,
-    wheel,
-    load,
-    slip,
-    slip_angle,
-    gravity=9.80665,
-    nodes=DEFAULT_NODES,
-    *,
-    chunk: int = CHUNK_STATES,
-):
-    """`wheel_forces` without host-side validation (traceable, never raises).
-
-    Batches larger than `chunk` states are mapped over blocks of that size.
-    """
-    return map_over_blocks(
-        _wheel_forces_block_jit, (soil, wheel, load, slip, slip_angle, gravity), (nodes,), chunk
-    )
-
-
-wheel_forces_jit = jit(
-    unchecked_wheel_forces, latency_bound=True, static_argnames=("nodes", "chunk")
-)
-
-
-def wheel_forces(
-    soil: Soil,
-    wheel: Wheel,
-    load,
-    slip,
-    slip_angle,
-    gravity=9.80665,
-    *,
-    nodes: int = DEFAULT_NODES,
-    throw: bool = True,
-) -> WheelForces:
-    """Wheel forces at the sinkage that carries a normal load (SPEC §5).
-
-    Solves F_z(h) = load for the sinkage h, then integrates the stresses.
-    Inputs broadcast against each other and against array-valued soil and
-    wheel fields; the function works under `jit`, `vmap`, `grad` and
-    `jacfwd` (the sinkage is differentiated implicitly).
-
-    Args:
-        soil: `Soil` parameters.
-        wheel: `Wheel` geometry.
-        load: Normal load W, N (> 0).
-        slip: Slip ratio s in [-1, 1]; s = -1 is the locked wheel.
-        slip_angle: beta, rad, |beta| < pi/2.
-        gravity: m/s^2 (bulldozing term only).
-        nodes: Gauss-Legendre nodes per panel (8 panels); static.
-        throw: when the result is concrete (not traced), raise if any state's
-            solve failed. Traced results never raise: read `status`.
-
-    Returns:
-        `WheelForces`, with `status` per state (`RESULTS`).
-
-    Raises:
-        ValueError: a concrete input is out of its domain (the message names it).
-        RuntimeError: `throw` and some state's sinkage solve failed.
-
-    References:
-        Ishigami et al. (2006), §2; SPEC.md §5.
-    """
-    args, shape = as_state_arrays(
-        dict(
-            load=load,
-            slip=slip,
-            slip_angle=slip_angle,
-            gravity=gravity,
-            **field_shapes(soil, wheel),
-        )
-    )
-    load, slip, slip_angle, gravity = (args[k] for k in ("load", "slip", "slip_angle", "gravity"))
-    validate_state(soil, wheel, slip, slip_angle, gravity)
-    check_domain("load", load, lambda v: v > 0, "> 0 N")
-    if 0 in shape:
-        return empty_forces(shape, jnp.result_type(load, slip, slip_angle, float))
-    # Concrete batches run padded to a few sizes (one compilation each).
-    args = (soil, wheel, load, slip, slip_angle, gravity)
-    out = run_bucketed(wheel_forces_jit, args, (2, 3, 4), shape, BUCKET_STATES, nodes)
-    if throw and is_concrete(out.status):
-        status = np.asarray(out.status)
-        bad = status != RESULTS.successful
-        if bad.any():
-            idx = tuple(int(i) for i in np.argwhere(bad)[0]) if status.ndim else ()
-            code = RESULTS(int(status[idx]))
-            pick = lambda x: np.broadcast_to(np.asarray(x), status.shape)[idx]  # noqa: E731
-            raise RuntimeError(
-                f"sinkage solve failed ({code.name}) for load={pick(load)!r} N, "
-                f"slip={pick(slip)!r}, slip_angle={pick(slip_angle)!r} rad"
-                + (f" at index {idx}" if idx else "")
-                + f"; {int(bad.sum())} of {status.size} states failed. "
-                "Pass throw=False to get the status array instead."
-            )
-    return out
+    params = solve_params(soil, wheel, load, slip, slip_angle, gravity)
+    y_star, status, steps = fine_root(params, coarse_root(params, load), nodes)
+    h = attach_implicit_derivative(y_star, soil, wheel, load, slip, slip_angle, gravity, nodes)
+    return h, status, steps

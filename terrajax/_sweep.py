@@ -25,7 +25,7 @@ from ._distributed import local_mesh
 from ._gravity import EARTH
 from ._params import Soil, Wheel, is_concrete
 from ._blocks import CHUNK_STATES, recompute_in_reverse
-from ._sinkage import unchecked_wheel_forces as _wheel_forces
+from ._wheel_forces import unchecked_wheel_forces as _wheel_forces
 from ._threads import batch_threads, in_threads
 
 __all__ = ["Sweep", "sweep"]

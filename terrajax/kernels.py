@@ -16,7 +16,7 @@ from ._fastmath import FAST_EXP_SCOPE as FAST_EXP_SCOPE
 from ._fastmath import fast_exp as fast_exp
 from ._forces import unchecked_forces_at_sinkage as forces_at_sinkage
 from ._rover import _unchecked_replace as unchecked_replace
-from ._sinkage import unchecked_wheel_forces as wheel_forces
+from ._wheel_forces import unchecked_wheel_forces as wheel_forces
 from ._sweep import _sweep_jit as sweep_grid
 
 __all__ = [

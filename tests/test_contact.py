@@ -434,13 +434,13 @@ def test_concrete_batches_run_padded_to_shared_sizes(throughput_tier):
     per-state soil or wheel fields share one compilation whichever vary; the padding
     never changes a status or raises; results agree with the unpadded kernel to
     rounding (XLA vectorises other shapes differently)."""
-    from terrajax import _sinkage  # private on purpose: the compiled kernel's cache size
+    from terrajax import _wheel_forces  # private on purpose: the compiled kernel's cache size
 
     rng = np.random.default_rng(11)
     n = 200
     load, slip, beta = rng.uniform(10, 80, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
     whole = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, beta)
-    compiled = _sinkage.wheel_forces_jit._cache_size()
+    compiled = _wheel_forces.wheel_forces_jit._cache_size()
     for m in (1, 7, 199):
         part = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load[:m], slip[:m], beta[:m])
         for k in part._fields:
@@ -449,7 +449,7 @@ def test_concrete_batches_run_padded_to_shared_sizes(throughput_tier):
     assert one.drawbar_pull.shape == () and float(one.sinkage) == float(whole.sinkage[0])
     grid = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load[:3, None], slip[:4], 0.1)  # (3, 4)
     assert grid.torque.shape == grid.status.shape == (3, 4)
-    assert _sinkage.wheel_forces_jit._cache_size() == compiled  # no new compilation
+    assert _wheel_forces.wheel_forces_jit._cache_size() == compiled  # no new compilation
     unpadded = tj.jit(tj.kernels.wheel_forces)(REGOLITH, PAPER_WHEEL, load, slip, beta)
     for k in FORCES + ("sinkage",):
         np.testing.assert_allclose(getattr(whole, k), getattr(unpadded, k), rtol=1e-13)
@@ -466,9 +466,9 @@ def test_concrete_batches_run_padded_to_shared_sizes(throughput_tier):
     assert np.asarray(out.status).tolist() == [tj.RESULTS.load_exceeds_capacity, 0, 0]
     # Per-state soil or wheel fields: whichever vary, one compilation.
     by_c = tj.wheel_forces(REGOLITH.replace(c=[800.0, 900.0]), PAPER_WHEEL, 50.0, 0.2, 0.0)
-    compiled = _sinkage.wheel_forces_jit._cache_size()
+    compiled = _wheel_forces.wheel_forces_jit._cache_size()
     by_b = tj.wheel_forces(REGOLITH, tj.Wheel(0.09, [0.11, 0.2]), 50.0, 0.2, 0.0)
-    assert _sinkage.wheel_forces_jit._cache_size() == compiled
+    assert _wheel_forces.wheel_forces_jit._cache_size() == compiled
     alone = tj.wheel_forces(REGOLITH, PAPER_WHEEL, 50.0, 0.2, 0.0)
     for k in FORCES + ("sinkage",):
         np.testing.assert_allclose(getattr(by_c, k)[0], getattr(alone, k), rtol=1e-13)
@@ -664,8 +664,6 @@ def test_coarse_normal_force_and_one_fine_step():
         ref.normal_force(soil, 0.09, 0.11, h, s, b) for h, s, b in zip(out.sinkage, slip, beta)
     ]
     np.testing.assert_allclose(coarse, theirs, rtol=2e-6)
-    with pytest.raises(ValueError, match="normal_only=True"):
-        tj.kernels.contact_integrals(REGOLITH, PAPER_WHEEL, 0.01, 0.2, 0.1, tj.EARTH, coarse=True)
 
 
 def test_materialized_values_are_their_inputs():

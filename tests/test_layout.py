@@ -45,7 +45,7 @@ WHITE_BOX = {
     ("tests/test_fit.py", "fitting._synth"): "shrinks the piece size to test pieces",
     ("tests/test_fastmath.py", "terrajax._fastmath"): "each per-node function against "
     "libm on its stated range (internal: the kernel's building blocks)",
-    ("tests/test_contact.py", "terrajax._sinkage"): "the compiled kernel's cache size "
+    ("tests/test_contact.py", "terrajax._wheel_forces"): "the compiled kernel's cache size "
     "(shape buckets)",
     ("tests/test_contact.py", "terrajax._materialize"): "the one-trip loop's values at "
     "NaN and infinite trip seeds (internal: no public use)",

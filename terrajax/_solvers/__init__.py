@@ -19,7 +19,10 @@ from ._bracket import bracket_update as bracket_update
 from ._bracket import bracketed_root as bracketed_root
 from ._dense import NewtonResult as NewtonResult
 from ._dense import dense_newton as dense_newton
+from ._elementwise import SecantState as SecantState
 from ._elementwise import safeguarded_secant as safeguarded_secant
+from ._elementwise import secant_start as secant_start
+from ._elementwise import secant_step as secant_step
 from ._implicit import implicit_root as implicit_root
 from ._implicit import known_value as known_value
 from ._implicit import zero_tangent as zero_tangent
