@@ -329,10 +329,9 @@ def run(quick: bool = False, budget_s: float = 60.0) -> dict:
             jaxpr = jax.make_jaxpr(
                 lambda *a: _wheel_forces(soil, wheel, *a, 9.80665, tj.DEFAULT_NODES)
             )(*one)
-            # The solve's loops: the coarse phase's, then the fine quadrature's
-            # passes (each one round of gathered states here: one state).
-            coarse, fine = _while_trips(jaxpr, *one)[:2]
-            counts = _census(jaxpr.jaxpr, iter([coarse, fine, 1]))
+            # The solve's loops: the coarse F_z's, then the fine quadrature's.
+            coarse, fine = _while_trips(jaxpr, *one)
+            counts = _census(jaxpr.jaxpr, iter([coarse, fine]))
             costly = {k: float(counts.get(k, 0)) for k in COSTLY if counts.get(k, 0)}
             cheap = float(sum(v for k, v in counts.items() if k not in COSTLY))
             ns = res["ns_per_element"][dt]

@@ -28,7 +28,7 @@ __all__ = ["forces_at_root"]
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def forces_at_root(nodes, soil, wheel, load, slip, slip_angle, gravity, sinkage, computed):
+def forces_at_root(nodes, soil, wheel, load, slip, slip_angle, gravity, sinkage):
     """(force integrals, sinkage) at the solved `sinkage`, differentiated as a root.
 
     `sinkage` solves F_z(h; p) = W. Its first-order tangent is ignored and
@@ -45,16 +45,11 @@ def forces_at_root(nodes, soil, wheel, load, slip, slip_angle, gravity, sinkage,
         load: W, N (enters the derivative only).
         slip, slip_angle, gravity: The state (-, rad, m/s^2).
         sinkage: The root h, m.
-        computed: The integrals at `sinkage` where the solve has found them
-            already (returned as they are, also under differentiation, where
-            the tangents are the integrals' at `sinkage`), or None.
 
     Returns:
         (the `contact_integrals` dict, sinkage).
     """
     del load
-    if computed is not None:
-        return jax.lax.stop_gradient(computed), sinkage
     out = contact_integrals(soil, wheel, sinkage, slip, slip_angle, gravity, nodes=nodes)
     return out, sinkage
 
@@ -71,8 +66,8 @@ def _forces_at_root_jvp(nodes, primals, tangents):
     # reverse pass of a sweep's gradient 0.043 -> 0.030 s but forward mode
     # slower: a 20-log fit batch 0.84 -> 1.02 s and its compile 0.5 s longer
     # (session 12, measured): not kept, fits are forward mode.
-    soil, wheel, load, slip, slip_angle, gravity, sinkage, computed = primals
-    d_soil, d_wheel, d_load, d_slip, d_angle, d_gravity, _, _ = tangents
+    soil, wheel, load, slip, slip_angle, gravity, sinkage = primals
+    d_soil, d_wheel, d_load, d_slip, d_angle, d_gravity, _ = tangents
 
     def at(params, h):
         soil_, wheel_, slip_, angle_, gravity_ = params
@@ -88,6 +83,4 @@ def _forces_at_root_jvp(nodes, primals, tangents):
     by_sinkage = linear(zeros, jnp.ones_like(sinkage))
     d_sinkage = (d_load - by_params["normal_force"]) / by_sinkage["normal_force"]
     d_out = {k: by_params[k] + by_sinkage[k] * d_sinkage for k in out}
-    if computed is not None:  # the same values as the plain call's
-        out = {k: computed[k] for k in out}
     return (out, sinkage), (d_out, d_sinkage)

@@ -31,17 +31,24 @@ passes: each pass takes every state still pending once, packed into rounds
 of `CHUNK_STATES` gathered states. The first pass takes every state at its
 coarse root, later ones only the states that need another evaluation. A
 state that takes many evaluations (a braking state that bisects) costs
-rounds, not a block's every state. The coarse phase runs first over blocks;
-the differentiable rule last, over blocks again (its forward pass is the
-identity; its tangents are the fine integrals' at the returned sinkage). The
-reference grade keeps the solve on the fine F_z and the forces at its root,
-per block.
+rounds, not a block's every state. The coarse phase runs first over blocks,
+the results' checks last, over blocks again.
+
+Derivatives: the moved solve is a `custom_jvp` whose rule is the fine solve
+(`fine_root`, the forces at its root and their one implicit linearisation,
+`terrajax._root_forces`), over blocks. So a program that differentiates
+`wheel_forces` holds what it held before the moved solve, and one that does
+not holds the moved solve alone; under differentiation the values are the
+fine solve's. The reference grade keeps the fine solve, per block.
 
 References:
     Ishigami et al. (2006), §2; SPEC.md §5.
 """
 
 from __future__ import annotations
+
+import functools
+import math
 
 import jax
 from jax.ad_checkpoint import checkpoint_name
@@ -243,20 +250,11 @@ def _moved_to_root(args, coarse, nodes, rows):
     return reshape(y), reshape(status), reshape(steps), {k: reshape(v) for k, v in out.items()}
 
 
-def _finish_block(args, nodes):
-    """The forces at the solved sinkage of a block, differentiated (forward: identity)."""
-    (soil, wheel, load, slip, slip_angle, gravity), (y, status, steps, computed) = args
-    valid, safe_load = _valid_and_load(soil, wheel, load, slip, slip_angle, gravity)
-    if computed is None:  # the reference grade: the solve on the fine F_z here
-        params = solve_params(soil, wheel, safe_load, slip, slip_angle, gravity)
-        coarse = coarse_root(params, jax.lax.stop_gradient(safe_load))
-        y, status, steps = fine_root(params, coarse, nodes)
-    h = attach_implicit_derivative(y, soil, wheel, safe_load, slip, slip_angle, gravity, nodes)
-    h = checkpoint_name(h, SINKAGE_NAME)
-    out, h = forces_at_root(nodes, soil, wheel, safe_load, slip, slip_angle, gravity, h, computed)
+def _result(valid, load, h, status, steps, out, nodes):
+    """`WheelForces` of a block: `successful` checked on the residual, NaN where invalid."""
     # The contract of `successful`, checked on the residual at the returned h.
     rtol = residual_tolerance(jnp.result_type(h), nodes)
-    meets = jnp.abs(out["normal_force"] - safe_load) <= rtol * safe_load
+    meets = jnp.abs(out["normal_force"] - load) <= rtol * load
     status = jnp.where((status == RESULTS.successful) & ~meets, RESULTS.max_steps_reached, status)
     out = {k: jnp.where(valid, v, jnp.nan) for k, v in out.items()}
     status = jnp.where(valid, status, RESULTS.invalid_input).astype(jnp.int32)
@@ -269,9 +267,55 @@ def _finish_block(args, nodes):
     )
 
 
+def _solved_block(args, nodes):
+    """A block solved on the fine F_z, the forces at its root, differentiated implicitly."""
+    soil, wheel, load, slip, slip_angle, gravity = args
+    valid, safe_load = _valid_and_load(soil, wheel, load, slip, slip_angle, gravity)
+    params = solve_params(soil, wheel, safe_load, slip, slip_angle, gravity)
+    y, status, steps = fine_root(
+        params, coarse_root(params, jax.lax.stop_gradient(safe_load)), nodes
+    )
+    h = attach_implicit_derivative(y, soil, wheel, safe_load, slip, slip_angle, gravity, nodes)
+    h = checkpoint_name(h, SINKAGE_NAME)
+    out, h = forces_at_root(nodes, soil, wheel, safe_load, slip, slip_angle, gravity, h)
+    return _result(valid, safe_load, h, status, steps, out, nodes)
+
+
+def _moved_block(args, nodes):
+    """`WheelForces` of a block from the moved solve's results (no derivative)."""
+    (soil, wheel, load, slip, slip_angle, gravity), (y, status, steps, out) = args
+    valid, safe_load = _valid_and_load(soil, wheel, load, slip, slip_angle, gravity)
+    return _result(valid, safe_load, jnp.exp(y), status, steps, out, nodes)
+
+
 #: Traced once per block signature (its jaxpr and JAX's cached transforms of it
 #: are shared by every caller: solves, gradients, rover balances).
-_finish_block_jit = jax.jit(_finish_block, static_argnums=1)
+_solved_block_jit = jax.jit(_solved_block, static_argnums=1)
+_moved_block_jit = jax.jit(_moved_block, static_argnums=1)
+
+
+def _solved(nodes, chunk, args):
+    return map_over_blocks(_solved_block_jit, args, (nodes,), chunk)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _moved(nodes, chunk, args):
+    """The default level's `WheelForces` (module docstring), differentiated as `_solved`.
+
+    A program that differentiates `wheel_forces` traces the rule alone: the
+    fine solve with the forces at its root and their one linearisation, as
+    before the moved solve (with both, such programs compiled 20-45 % longer:
+    benchmarks/README.md, session 28). Its values there are the fine solve's,
+    within ~1e-9 of the load of the moved ones (both within the level's 1e-7).
+    """
+    coarse = map_over_blocks(_coarse_block_jit, args, (nodes,), chunk)
+    solved = _moved_to_root(args, coarse, nodes, chunk)
+    return map_over_blocks(_moved_block_jit, (args, solved), (nodes,), chunk)
+
+
+@_moved.defjvp
+def _moved_jvp(nodes, chunk, primals, tangents):
+    return jax.jvp(functools.partial(_solved, nodes, chunk), primals, tangents)
 
 
 def unchecked_wheel_forces(
@@ -287,14 +331,19 @@ def unchecked_wheel_forces(
 ):
     """`wheel_forces` without host-side validation (traceable, never raises).
 
-    The phases run over blocks of `chunk` states (module docstring).
+    Batches of more than `chunk` states run the moved solve (module
+    docstring), smaller ones the fine solve, within ~1e-9 of the load of
+    each other.
     """
     args = (soil, wheel, load, slip, slip_angle, gravity)
-    if nodes >= REFERENCE_NODES:
-        return map_over_blocks(_finish_block_jit, (args, (None, None, None, None)), (nodes,), chunk)
-    coarse = map_over_blocks(_coarse_block_jit, args, (nodes,), chunk)
-    solved = _moved_to_root(jax.lax.stop_gradient(args), coarse, nodes, chunk)
-    return map_over_blocks(_finish_block_jit, (args, solved), (nodes,), chunk)
+    shape = jnp.broadcast_shapes(*(jnp.shape(x) for x in jax.tree_util.tree_leaves(args)))
+    # The reference grade keeps the fine solve, and so do batches of one block:
+    # the solvers' small batches (a rover's wheels, a fit's rows, a sweep's
+    # vmapped points) would gain little and hold both programs where they
+    # also differentiate (module docstring).
+    if nodes >= REFERENCE_NODES or math.prod(shape) <= chunk:
+        return _solved(nodes, chunk, args)
+    return _moved(nodes, chunk, args)
 
 
 wheel_forces_jit = jit(

@@ -93,27 +93,26 @@ def test_op_census_counts_the_kernel_work():
     one = [jnp.asarray(v) for v in (40.0, 0.3, 0.2)]
     nodes = tj.DEFAULT_NODES
     jaxpr = jax.make_jaxpr(lambda *a: _wheel_forces(soil, wheel, *a, tj.EARTH, nodes))(*one)
-    # The solve's loops (coarse, then the fine quadrature's passes, each with
-    # its loop over rounds: one round for one state), counted by running them;
-    # the passes are the kernel's own num_steps.
-    coarse, fine, *rounds = _while_trips(jaxpr, *one)
+    # The solve's two loops (coarse F_z, then fine), counted by running them;
+    # the fine one's count is the kernel's own num_steps.
+    coarse, fine = _while_trips(jaxpr, *one)
     out = tj.jit(_wheel_forces, static_argnames="nodes")(soil, wheel, *one, tj.EARTH, nodes=nodes)
-    assert fine == int(out.num_steps) >= 1 and coarse >= 1 and rounds == [1] * fine
+    assert fine == int(out.num_steps) >= 1 and coarse >= 1
 
     def census(coarse, fine):
-        return _census(jaxpr.jaxpr, iter([coarse, fine, 1]))
+        return _census(jaxpr.jaxpr, iter([coarse, fine]))
 
     def exps(c):  # XLA's exp and terrajax's polynomial one
         return c["exp"] + c["fast_exp"]
 
     base = census(1, 1)
-    # Every fine evaluation (the four forces) takes two exponentials (stress and
-    # shear) at each of the 8 x nodes points (4 rear, 4 front panels), a coarse
-    # one at 2 x nodes, polynomial ones there.
+    # Every fine evaluation takes two exponentials (stress and shear) at each of
+    # the 8 x nodes points (4 rear, 4 front panels), a coarse one at 2 x nodes;
+    # the final forces too.
     assert exps(base) >= 2 * 8 * nodes
     assert exps(census(1, 2)) - exps(base) >= 2 * 8 * nodes
     assert 2 * 2 * nodes <= exps(census(2, 1)) - exps(base) < 2 * 8 * nodes
-    assert census(2, 1)["fast_exp"] - base["fast_exp"] >= 2 * 2 * nodes
+    assert census(1, 2)["fast_exp"] - base["fast_exp"] >= 2 * 8 * nodes  # F_z's are polynomial
     # The per-node trigonometry is polynomial: what remains of sin/cos/log is
     # per state (angles, moduli), far below one call per node.
     c3 = census(3, 3)

@@ -667,15 +667,14 @@ def test_coarse_normal_force_and_one_fine_step():
 
 
 def test_forces_moved_to_the_root_match_the_fine_forces_there():
-    """At the default level `wheel_forces` moves the fine forces to the root along
-    their ratio slopes instead of evaluating them there (terrajax._wheel_forces).
-    Against the fine quadrature's own forces at the returned sinkage
-    (`forces_at_sinkage`): within 1e-8 of the load (the move is trusted to ~3e-9),
-    on 1500 states (more than a round of 1024) that mix the benchmark's regolith
-    states with braking to the locked wheel, wide slip angles and snow, so that
-    some take further passes (num_steps > 1). Each state's iteration does not
-    depend on how the states are packed: 12 of them solved one at a time agree
-    to 1e-11 of the load."""
+    """Batches of more than a block (`chunk` states) move the fine forces to the root
+    along their ratio slopes instead of evaluating them there (terrajax._wheel_forces);
+    smaller ones, and derivatives, keep the fine solve. On 1500 states in one call
+    that mix the benchmark's regolith states with braking to the locked wheel, wide
+    slip angles and snow, so that some take further passes (num_steps > 1): within
+    1e-8 of the load (the move is trusted to ~3e-9) of the fine quadrature's own
+    forces at the returned sinkage (`forces_at_sinkage`) and of the fine solve (the
+    same states in blocks of 1500, one block). The status is the same in both."""
     rng = np.random.default_rng(8)
     n = 1500
     snow = rng.uniform(size=n) < 0.3
@@ -684,19 +683,19 @@ def test_forces_moved_to_the_root_match_the_fine_forces_there():
     slip[:6] = [-1.0, -0.9999, -0.999, 0.0, 1.0, -0.5]
     soil = tj.soils.get("wong-snow-us")
     soils = jax.tree_util.tree_map(lambda a, b: np.where(snow, a, b), soil, REGOLITH)
-    out = tj.wheel_forces(soils, PAPER_WHEEL, load, slip, beta, throw=False)
-    ok = np.asarray(out.status) == tj.RESULTS.successful
-    assert ok.mean() > 0.8 and np.asarray(out.num_steps)[ok].max() >= 2
-    at = tj.forces_at_sinkage(soils, PAPER_WHEEL, np.where(ok, out.sinkage, 0.01), slip, beta)
+    kernel = tj.jit(tj.kernels.wheel_forces, static_argnames=("chunk",))
+    moved = kernel(soils, PAPER_WHEEL, load, slip, beta, tj.EARTH)
+    fine = kernel(soils, PAPER_WHEEL, load, slip, beta, tj.EARTH, chunk=n)
+    np.testing.assert_array_equal(moved.status, fine.status)
+    ok = np.asarray(moved.status) == tj.RESULTS.successful
+    assert ok.mean() > 0.8 and np.asarray(moved.num_steps)[ok].max() >= 2
+    at = tj.forces_at_sinkage(soils, PAPER_WHEEL, np.where(ok, moved.sinkage, 0.01), slip, beta)
     for k in FORCES:
         scale = PAPER_WHEEL.radius if k == "torque" else 1.0
-        gap = np.abs(np.asarray(getattr(out, k)) - np.asarray(getattr(at, k)))[ok] / scale
-        assert np.max(gap / load[ok]) <= 1e-8, k
-    for i in np.flatnonzero(ok)[:: max(1, ok.sum() // 12)][:12]:
-        one_soil = jax.tree_util.tree_map(lambda x: np.asarray(x)[i], soils)
-        alone = tj.wheel_forces(one_soil, PAPER_WHEEL, load[i], slip[i], beta[i])
-        for k in FORCES + ("sinkage",):
-            assert abs(float(getattr(alone, k)) - float(getattr(out, k)[i])) <= 1e-11 * load[i], k
+        for other in (at, fine):
+            gap = np.abs(np.asarray(getattr(moved, k)) - np.asarray(getattr(other, k)))[ok]
+            assert np.max(gap / scale / load[ok]) <= 1e-8, k
+    np.testing.assert_allclose(moved.sinkage, fine.sinkage, rtol=1e-8)
 
 
 def test_materialized_values_are_their_inputs():
