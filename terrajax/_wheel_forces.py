@@ -4,7 +4,8 @@
 integrates the four forces there, both differentiated in one implicit rule
 (`terrajax._root_forces`).
 
-At the default level the solve's fine phase evaluates all four forces, not
+At the default level, in batches of more than one block (`chunk` states),
+the solve's fine phase evaluates all four forces, not
 F_z alone, and the forces are moved to the root instead of evaluated there
 again. In y = log h, an evaluation at y gives the fine forces F and the
 log-residual r = log F_z - log W; the secant step (`secant_step`, the rule
@@ -39,7 +40,8 @@ Derivatives: the moved solve is a `custom_jvp` whose rule is the fine solve
 `terrajax._root_forces`), over blocks. So a program that differentiates
 `wheel_forces` holds what it held before the moved solve, and one that does
 not holds the moved solve alone; under differentiation the values are the
-fine solve's. The reference grade keeps the fine solve, per block.
+fine solve's. The reference grade and batches of one block keep the fine
+solve, per block (`unchecked_wheel_forces`).
 
 References:
     Ishigami et al. (2006), §2; SPEC.md §5.
