@@ -24,8 +24,9 @@ iteration (values only) in two phases:
    Usually one evaluation. `solve_sinkage` and the reference grade run it
    on the fine F_z (`fine_root`); `wheel_forces` at the default level, in
    batches of more than a block, runs the same steps on evaluations of all
-   four forces, and moves them to the root (`terrajax._wheel_forces`; the coarse phase then carries its four
-   forces, `coarse_root(..., with_forces=True)`).
+   four forces, and moves them to the root (`terrajax._wheel_forces`; the
+   coarse phase then carries its four forces, `coarse_root(...,
+   with_forces=True)`).
 
 A secant step from residuals r_prev, r leaves ~C |r_prev r| with C ~ 0.02
 measured, so a phase stops after applying one from |r_prev r| <=
