@@ -415,16 +415,25 @@ def test_wheel_forces_float32(load_cases):
 
 
 def test_large_batches_are_blocked_without_changing_results():
-    # More states than one block (tj.CHUNK_STATES): mapped block by block,
-    # padded at the end; each state must equal its own unblocked evaluation.
+    """More states than one block (tj.CHUNK_STATES): mapped block by block, padded at
+    the end. On the fine solve (the reference grade here) each state equals its own
+    unblocked evaluation to rounding. At the default level one call of more than a
+    block runs the moved solve (terrajax._wheel_forces), within 1e-8 of the load of
+    the fine solve that a small batch runs."""
     n = tj.CHUNK_STATES + 37
     rng = np.random.default_rng(3)
     load, slip, beta = rng.uniform(10, 80, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
-    big = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, beta)
     idx = np.array([0, 1, tj.CHUNK_STATES - 1, tj.CHUNK_STATES, n - 1])
-    small = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load[idx], slip[idx], beta[idx])
-    for k in FORCES + ("sinkage",):
-        np.testing.assert_allclose(np.asarray(getattr(big, k))[idx], getattr(small, k), rtol=1e-13)
+    kernel = tj.jit(tj.kernels.wheel_forces, static_argnames=("nodes",))
+    for nodes, tol in ((tj.REFERENCE_NODES, 1e-13), (tj.DEFAULT_NODES, 1e-8)):
+        big = kernel(REGOLITH, PAPER_WHEEL, load, slip, beta, tj.EARTH, nodes=nodes)
+        small = kernel(
+            REGOLITH, PAPER_WHEEL, load[idx], slip[idx], beta[idx], tj.EARTH, nodes=nodes
+        )
+        for k in FORCES:
+            gap = np.abs(np.asarray(getattr(big, k))[idx] - np.asarray(getattr(small, k)))
+            assert np.all(gap <= tol * load[idx]), (nodes, k)
+        np.testing.assert_allclose(np.asarray(big.sinkage)[idx], small.sinkage, rtol=tol)
 
 
 def test_concrete_batches_run_padded_to_shared_sizes(throughput_tier):
@@ -434,13 +443,13 @@ def test_concrete_batches_run_padded_to_shared_sizes(throughput_tier):
     per-state soil or wheel fields share one compilation whichever vary; the padding
     never changes a status or raises; results agree with the unpadded kernel to
     rounding (XLA vectorises other shapes differently)."""
-    from terrajax import _sinkage  # private on purpose: the compiled kernel's cache size
+    from terrajax import _wheel_forces  # private on purpose: the compiled kernel's cache size
 
     rng = np.random.default_rng(11)
     n = 200
     load, slip, beta = rng.uniform(10, 80, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
     whole = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load, slip, beta)
-    compiled = _sinkage.wheel_forces_jit._cache_size()
+    compiled = _wheel_forces.wheel_forces_jit._cache_size()
     for m in (1, 7, 199):
         part = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load[:m], slip[:m], beta[:m])
         for k in part._fields:
@@ -449,7 +458,7 @@ def test_concrete_batches_run_padded_to_shared_sizes(throughput_tier):
     assert one.drawbar_pull.shape == () and float(one.sinkage) == float(whole.sinkage[0])
     grid = tj.wheel_forces(REGOLITH, PAPER_WHEEL, load[:3, None], slip[:4], 0.1)  # (3, 4)
     assert grid.torque.shape == grid.status.shape == (3, 4)
-    assert _sinkage.wheel_forces_jit._cache_size() == compiled  # no new compilation
+    assert _wheel_forces.wheel_forces_jit._cache_size() == compiled  # no new compilation
     unpadded = tj.jit(tj.kernels.wheel_forces)(REGOLITH, PAPER_WHEEL, load, slip, beta)
     for k in FORCES + ("sinkage",):
         np.testing.assert_allclose(getattr(whole, k), getattr(unpadded, k), rtol=1e-13)
@@ -466,9 +475,9 @@ def test_concrete_batches_run_padded_to_shared_sizes(throughput_tier):
     assert np.asarray(out.status).tolist() == [tj.RESULTS.load_exceeds_capacity, 0, 0]
     # Per-state soil or wheel fields: whichever vary, one compilation.
     by_c = tj.wheel_forces(REGOLITH.replace(c=[800.0, 900.0]), PAPER_WHEEL, 50.0, 0.2, 0.0)
-    compiled = _sinkage.wheel_forces_jit._cache_size()
+    compiled = _wheel_forces.wheel_forces_jit._cache_size()
     by_b = tj.wheel_forces(REGOLITH, tj.Wheel(0.09, [0.11, 0.2]), 50.0, 0.2, 0.0)
-    assert _sinkage.wheel_forces_jit._cache_size() == compiled
+    assert _wheel_forces.wheel_forces_jit._cache_size() == compiled
     alone = tj.wheel_forces(REGOLITH, PAPER_WHEEL, 50.0, 0.2, 0.0)
     for k in FORCES + ("sinkage",):
         np.testing.assert_allclose(getattr(by_c, k)[0], getattr(alone, k), rtol=1e-13)
@@ -664,8 +673,38 @@ def test_coarse_normal_force_and_one_fine_step():
         ref.normal_force(soil, 0.09, 0.11, h, s, b) for h, s, b in zip(out.sinkage, slip, beta)
     ]
     np.testing.assert_allclose(coarse, theirs, rtol=2e-6)
-    with pytest.raises(ValueError, match="normal_only=True"):
-        tj.kernels.contact_integrals(REGOLITH, PAPER_WHEEL, 0.01, 0.2, 0.1, tj.EARTH, coarse=True)
+
+
+def test_forces_moved_to_the_root_match_the_fine_forces_there():
+    """Batches of more than a block (`chunk` states) move the fine forces to the root
+    along their ratio slopes instead of evaluating them there (terrajax._wheel_forces);
+    smaller ones, and derivatives, keep the fine solve. On 1500 states in one call
+    that mix the benchmark's regolith states with braking to the locked wheel, wide
+    slip angles and snow, so that some take further passes (num_steps > 1): within
+    1e-8 of the load (the move is trusted to ~3e-9) of the fine quadrature's own
+    forces at the returned sinkage (`forces_at_sinkage`) and of the fine solve (the
+    same states in blocks of 1500, one block). The status is the same in both."""
+    rng = np.random.default_rng(8)
+    n = 1500
+    snow = rng.uniform(size=n) < 0.3
+    load = np.where(snow, rng.uniform(2, 40, n), rng.uniform(10, 80, n))
+    slip, beta = rng.uniform(-1, 1, n), np.radians(rng.uniform(-60, 60, n))
+    slip[:6] = [-1.0, -0.9999, -0.999, 0.0, 1.0, -0.5]
+    soil = tj.soils.get("wong-snow-us")
+    soils = jax.tree_util.tree_map(lambda a, b: np.where(snow, a, b), soil, REGOLITH)
+    kernel = tj.jit(tj.kernels.wheel_forces, static_argnames=("chunk",))
+    moved = kernel(soils, PAPER_WHEEL, load, slip, beta, tj.EARTH)
+    fine = kernel(soils, PAPER_WHEEL, load, slip, beta, tj.EARTH, chunk=n)
+    np.testing.assert_array_equal(moved.status, fine.status)
+    ok = np.asarray(moved.status) == tj.RESULTS.successful
+    assert ok.mean() > 0.8 and np.asarray(moved.num_steps)[ok].max() >= 2
+    at = tj.forces_at_sinkage(soils, PAPER_WHEEL, np.where(ok, moved.sinkage, 0.01), slip, beta)
+    for k in FORCES:
+        scale = PAPER_WHEEL.radius if k == "torque" else 1.0
+        for other in (at, fine):
+            gap = np.abs(np.asarray(getattr(moved, k)) - np.asarray(getattr(other, k)))[ok]
+            assert np.max(gap / scale / load[ok]) <= 1e-8, k
+    np.testing.assert_allclose(moved.sinkage, fine.sinkage, rtol=1e-8)
 
 
 def test_materialized_values_are_their_inputs():
