@@ -129,7 +129,7 @@ def _contact_integrals(
             theta_f], with the graded rules of the singular ends and not the
             skid reversal's (static): the sinkage solve's first phase, whose
             four forces give the slopes the solve moves the fine forces along
-            (`terrajax._wheel_forces`). At neither level's accuracy: F_z 8e-7
+            (`terrajax._moved_root`). At neither level's accuracy: F_z 8e-7
             relative on the benchmark's states, up to 1.3e-2 on the
             contract's envelope (near-locked wheels, thin shear layers).
 

@@ -24,7 +24,7 @@ iteration (values only) in two phases:
    Usually one evaluation. `solve_sinkage` and the reference grade run it
    on the fine F_z (`fine_root`); `wheel_forces` at the default level, in
    batches of more than a block, runs the same steps on evaluations of all
-   four forces, and moves them to the root (`terrajax._wheel_forces`; the
+   four forces, and moves them to the root (`terrajax._moved_root`; the
    coarse phase then carries its four forces, `coarse_root(...,
    with_forces=True)`).
 

@@ -17,6 +17,7 @@ import numpy as np
 from ._params import Soil, Wheel, check_finite_array, is_concrete
 
 __all__ = [
+    "valid_and_safe_load",
     "check_domain",
     "as_state_arrays",
     "validate_state",
@@ -144,3 +145,10 @@ def field_shapes(soil: Soil, wheel: Wheel) -> dict:
         }
     )
     return {k: v for k, v in fields.items() if jnp.ndim(v) > 0}
+
+
+def valid_and_safe_load(soil: Soil, wheel: Wheel, load, slip, slip_angle, gravity):
+    """(valid, load): whether each state is in the domain with a finite load > 0,
+    and the load with 1 N where it is not (so that the kernel runs finite)."""
+    valid = state_is_valid(soil, wheel, slip, slip_angle, gravity) & (load > 0) & jnp.isfinite(load)
+    return valid, jnp.where(valid, load, 1.0)

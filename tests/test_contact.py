@@ -418,7 +418,7 @@ def test_large_batches_are_blocked_without_changing_results():
     """More states than one block (tj.CHUNK_STATES): mapped block by block, padded at
     the end. On the fine solve (the reference grade here) each state equals its own
     unblocked evaluation to rounding. At the default level one call of more than a
-    block runs the moved solve (terrajax._wheel_forces), within 1e-8 of the load of
+    block runs the moved solve (terrajax._moved_root), within 1e-8 of the load of
     the fine solve that a small batch runs."""
     n = tj.CHUNK_STATES + 37
     rng = np.random.default_rng(3)
@@ -677,7 +677,7 @@ def test_coarse_normal_force_and_one_fine_step():
 
 def test_forces_moved_to_the_root_match_the_fine_forces_there():
     """Batches of more than a block (`chunk` states) move the fine forces to the root
-    along their ratio slopes instead of evaluating them there (terrajax._wheel_forces);
+    along their ratio slopes instead of evaluating them there (terrajax._moved_root);
     smaller ones, and derivatives, keep the fine solve. On 1500 states in one call
     that mix the benchmark's regolith states with braking to the locked wheel, wide
     slip angles and snow, so that some take further passes (num_steps > 1): within
